@@ -1,0 +1,51 @@
+"""Small identification fits used by scenarios: circles and first-order steps."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def fit_circle(points) -> tuple[np.ndarray, float]:
+    r"""Least-squares circle through ``(k, 2)`` points (Kåsa's algebraic fit).
+
+    Solves :math:`x^2 + y^2 + D x + E y + F = 0` in the least-squares sense;
+    exact for points on a circle. Returns ``(centre, radius)`` [m].
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
+        raise ValueError(f"points must have shape (k >= 3, 2); found {pts.shape}")
+    design = np.column_stack([pts, np.ones(len(pts))])
+    rhs = -(pts**2).sum(axis=1)
+    (d, e, f), *_ = np.linalg.lstsq(design, rhs, rcond=None)
+    centre = -0.5 * np.array([d, e])
+    return centre, float(np.sqrt(centre @ centre - f))
+
+
+@dataclass(frozen=True)
+class FirstOrderStep:
+    """A step response read as ``K (1 − e^{−(t − t0)/τ})``: gain, τ [s], step time t0 [s]."""
+
+    gain: float
+    time_constant: float
+    step_time: float
+
+
+def fit_first_order_step(t, y, *, step_size: float, step_time: float = 0.0) -> FirstOrderStep:
+    """Static gain from the final value, τ from the 63.2 % crossing (interpolated).
+
+    ``y`` must start at rest (y = 0 before the step) and have settled by the end.
+    """
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if t.shape != y.shape or t.ndim != 1 or t.size < 3:
+        raise ValueError(f"t and y must be equal 1-D arrays; found {t.shape} and {y.shape}")
+    final = y[-1]
+    gain = final / step_size
+    target = (1.0 - np.exp(-1.0)) * final
+    above = np.flatnonzero(np.abs(y) >= abs(target))
+    if final == 0.0 or above.size == 0 or above[0] == 0:
+        raise ValueError("the response never crosses 63.2 % of its final value")
+    k = above[0]
+    t_cross = np.interp(abs(target), np.abs(y[k - 1 : k + 1]), t[k - 1 : k + 1])
+    return FirstOrderStep(float(gain), float(t_cross - step_time), float(step_time))

@@ -1,0 +1,1 @@
+"""Scenario builders, the registry and the ``modelfirst`` CLI."""

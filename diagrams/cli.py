@@ -1,0 +1,105 @@
+"""The ``modelfirst`` command line: ``list`` and ``run`` (more commands per issue)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from analysis.report import to_jsonable, write_report
+from diagrams.registry import get_scenario, scenarios
+from diagrams.session import cli_session
+
+
+def _overrides(pairs) -> dict[str, str]:
+    out = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects key=value; found {pair!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def run_command(name, pairs, *, meshcat=False, out=None):
+    """Run a scenario as the CLI does; returns (payload, report path or None)."""
+    scenario = get_scenario(name)
+    session = cli_session(meshcat=meshcat or out is not None)
+    if meshcat:
+        print(f"Meshcat: {session.meshcat.web_url()}", file=sys.stderr)
+    if session.meshcat is not None:
+        session.meshcat.StartRecording(frames_per_second=32.0)
+    params, result = scenario.run(_overrides(pairs), session=session)
+    payload = {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "parameters": params,
+        "metrics": result.metrics,
+        **result.data,
+    }
+    report = None
+    if out is not None:
+        replay = None
+        if session.meshcat is not None:
+            session.meshcat.StopRecording()
+            session.meshcat.PublishRecording()
+            replay = session.meshcat.StaticHtml()
+        report = write_report(out, payload, result.figures, replay)
+        payload["report"] = str(report)
+    return to_jsonable(payload), report
+
+
+def _print_human(payload):
+    print(f"{payload['scenario']}: {payload['description']}")
+    for key, value in payload["metrics"].items():
+        shown = f"{value:.6g}" if isinstance(value, float) else value
+        print(f"  {key:32s} {shown}")
+    if payload.get("report"):
+        print(f"report: {payload['report']}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="modelfirst", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_list = sub.add_parser("list", help="list the scenarios")
+    p_list.add_argument("--json", action="store_true", help="one JSON array on stdout")
+    p_run = sub.add_parser("run", help="run a scenario")
+    p_run.add_argument("name")
+    p_run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p_run.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_run.add_argument("--out", metavar="DIR", help="write report.html, result.json, replay.html")
+    p_run.add_argument("--meshcat", action="store_true", help="serve Meshcat live (prints the URL)")
+    args = parser.parse_args(argv)
+
+    try:
+        if args.command == "list":
+            table = [
+                {
+                    "name": s.name,
+                    "description": s.description,
+                    "parameters": dict(s.parameters),
+                    "metrics": list(s.metrics),
+                }
+                for s in scenarios().values()
+            ]
+            if args.json:
+                print(json.dumps(to_jsonable(table)))
+            else:
+                for row in table:
+                    print(f"{row['name']:24s} {row['description']}")
+            return 0
+        payload, _ = run_command(args.name, args.set, meshcat=args.meshcat, out=args.out)
+    except ValueError as error:
+        print(f"modelfirst: error: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(payload))
+    else:
+        _print_human(payload)
+    if args.meshcat and sys.stdin.isatty():
+        input("Meshcat is serving; press Enter to exit. ")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

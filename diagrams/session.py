@@ -1,0 +1,59 @@
+"""What a scenario may use from its caller: a Meshcat to paint in, a progress bar."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from typing import TextIO
+
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+
+
+@dataclass
+class Session:
+    """Run-time services handed to a scenario.
+
+    ``meshcat`` is ``None`` when nothing is drawn; ``progress_stream`` receives
+    a one-line progress bar redrawn in place when it is a terminal (stderr from
+    the CLI); otherwise nothing is drawn.
+    """
+
+    meshcat: Meshcat | None = None
+    progress_stream: TextIO | None = None
+    _last: int = field(default=-1, repr=False)
+
+    def progress(self, fraction: float, label: str = "") -> None:
+        """Report progress in [0, 1]; redraws only when the percentage changes."""
+        if self.progress_stream is None or not self.progress_stream.isatty():
+            return
+        percent = int(100 * min(max(fraction, 0.0), 1.0))
+        if percent == self._last:
+            return
+        self._last = percent
+        bar = "#" * (percent // 5) + "." * (20 - percent // 5)
+        end = "\n" if percent == 100 else ""
+        self.progress_stream.write(f"\r[{bar}] {percent:3d}% {label}{end}")
+        self.progress_stream.flush()
+
+    def simulate(
+        self, diagram, context, t_final: float, *, label="simulating", steps=50, accuracy=1e-6
+    ):
+        """Advance a ``Simulator`` to ``t_final`` [s] in ``steps`` chunks, showing progress.
+
+        The error-controlled integrator (Drake's default RK3) runs at the given
+        relative ``accuracy``; a forced publish at the end lets loggers record
+        the final state.
+        """
+        simulator = Simulator(diagram, context)
+        simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+        simulator.Initialize()
+        for k in range(1, steps + 1):
+            simulator.AdvanceTo(t_final * k / steps)
+            self.progress(k / steps, label)
+        diagram.ForcedPublish(context)
+        return simulator
+
+
+def cli_session(*, meshcat: bool) -> Session:
+    return Session(meshcat=Meshcat() if meshcat else None, progress_stream=sys.stderr)

@@ -1,0 +1,83 @@
+"""Scalar-generic numerics and parameter validation shared by every block.
+
+The dynamics of every plant are written once with these helpers so that the
+same function runs on
+
+* a float state ``(n,)`` or a batch of float states ``(..., n)`` (numpy),
+* an ``AutoDiffXd`` object array (``Linearize``, Drake's LQR / Kalman builders),
+* a ``symbolic.Expression`` object array (SOS, ``ToSymbolic``).
+
+``numpy`` ufuncs (``np.sin``, ``np.cos``, ``np.tan``...) already dispatch to the
+Drake scalar types; only stacking and clipping need care.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+import pydrake.math as drake_math
+
+
+def stack(*columns):
+    """Stack scalar-or-batch columns along the last axis, broadcasting constants.
+
+    ``stack(x[..., 0], 1.0)`` gives shape ``(2,)`` for one state and ``(N, 2)``
+    for a batch of ``N`` states, for float and Drake scalar types alike.
+    """
+    arrays = np.broadcast_arrays(*[np.asarray(c) for c in columns])
+    return np.stack(arrays, axis=-1)
+
+
+def clip(value, low, high):
+    """Elementwise saturation ``min(max(value, low), high)`` for any scalar type."""
+    value = np.asarray(value)
+    if value.dtype == object:
+        return np.vectorize(
+            lambda v: drake_math.min(drake_math.max(v, low), high), otypes=[object]
+        )(value)
+    return np.clip(value, low, high)
+
+
+def is_float_array(value) -> bool:
+    """True when ``value`` holds plain floats (run-time checks apply only then)."""
+    return np.asarray(value).dtype != object
+
+
+def check_positive(name: str, value, *, allow_zero: bool = False, allow_inf: bool = False) -> float:
+    """Return ``value`` as a float after checking it is > 0 (or >= 0), finite unless allowed."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number; found {type(value).__name__}")
+    value = float(value)
+    ok = value >= 0.0 if allow_zero else value > 0.0
+    if not ((allow_inf or np.isfinite(value)) and not np.isnan(value) and ok):
+        bound = ">= 0" if allow_zero else "> 0"
+        finite = "" if allow_inf else "finite and "
+        raise ValueError(f"{name} must be {finite}{bound}; found {value}")
+    return value
+
+
+def check_vector(name: str, value, size: int | None = None) -> np.ndarray:
+    """Return ``value`` as a finite 1-D float array, optionally of a given size."""
+    array = np.asarray(value, dtype=float)
+    if array.ndim != 1 or (size is not None and array.shape[0] != size):
+        expected = f"({size},)" if size is not None else "(n,)"
+        raise ValueError(f"{name} must have shape {expected}; found {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite; found {array}")
+    return array
+
+
+def check_batch(name: str, value, size: int) -> np.ndarray:
+    """Return ``value`` as a float array of shape ``(size,)`` or ``(..., size)``."""
+    array = np.asarray(value)
+    if array.ndim == 0 or array.shape[-1] != size:
+        raise ValueError(f"{name} must have shape ({size},) or (N, {size}); found {array.shape}")
+    return array
+
+
+def check_choice(name: str, value: str, choices) -> str:
+    """Check ``value`` is one of ``choices``; the message lists the valid names."""
+    if value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(choices)}")
+    return value

@@ -1,0 +1,25 @@
+"""Meshcat painters for every plant, paths and obstacles."""
+
+from systems.visualizers.painters import (
+    MakeArmPainter,
+    MakeCartPolePainter,
+    MakeMobileBasePainter,
+    MakePendulumPainter,
+    Rod,
+    RodPainter,
+    paint_obstacles,
+    paint_path,
+    set_top_view,
+)
+
+__all__ = [
+    "MakeArmPainter",
+    "MakeCartPolePainter",
+    "MakeMobileBasePainter",
+    "MakePendulumPainter",
+    "Rod",
+    "RodPainter",
+    "paint_obstacles",
+    "paint_path",
+    "set_top_view",
+]
