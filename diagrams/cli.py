@@ -7,6 +7,7 @@ import json
 import sys
 
 from analysis.report import to_jsonable, write_report
+from diagrams.benchmarks import benchmarks, get_benchmark
 from diagrams.registry import get_scenario, scenarios
 from diagrams.session import cli_session
 
@@ -58,6 +59,23 @@ def _print_human(payload):
         print(f"report: {payload['report']}")
 
 
+def _bench(args) -> int:
+    payload = to_jsonable(get_benchmark(args.name)(cli_session(meshcat=False)))
+    if args.out is not None:
+        payload["report"] = str(
+            write_report(args.out, {"scenario": f"bench {args.name}", **payload})
+        )
+    if args.json:
+        print(json.dumps(payload))
+        return 0
+    for row in payload["rows"]:
+        print(row.pop("case"))
+        for key, value in row.items():
+            shown = f"{value:.4g}" if isinstance(value, float) else value
+            print(f"  {key:24s} {shown}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="modelfirst", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -69,6 +87,10 @@ def main(argv=None) -> int:
     p_run.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_run.add_argument("--out", metavar="DIR", help="write report.html, result.json, replay.html")
     p_run.add_argument("--meshcat", action="store_true", help="serve Meshcat live (prints the URL)")
+    p_bench = sub.add_parser("bench", help="run a benchmark (medians, same-run baseline)")
+    p_bench.add_argument("name", help=f"one of: {', '.join(benchmarks())}")
+    p_bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_bench.add_argument("--out", metavar="DIR", help="write report.html and result.json")
     args = parser.parse_args(argv)
 
     try:
@@ -88,6 +110,8 @@ def main(argv=None) -> int:
                 for row in table:
                     print(f"{row['name']:24s} {row['description']}")
             return 0
+        if args.command == "bench":
+            return _bench(args)
         payload, _ = run_command(args.name, args.set, meshcat=args.meshcat, out=args.out)
     except ValueError as error:
         print(f"modelfirst: error: {error}", file=sys.stderr)

@@ -25,6 +25,8 @@ def stack(*columns):
     ``stack(x[..., 0], 1.0)`` gives shape ``(2,)`` for one state and ``(N, 2)``
     for a batch of ``N`` states, for float and Drake scalar types alike.
     """
+    if all(np.ndim(c) == 0 for c in columns):  # one state: the hot path of a simulation
+        return np.array([c.item() if isinstance(c, np.ndarray) else c for c in columns])
     arrays = np.broadcast_arrays(*[np.asarray(c) for c in columns])
     return np.stack(arrays, axis=-1)
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.symbolic import Expression, Variable
-from pydrake.systems.primitives import Linearize
 
 from analysis.fit import fit_circle
+from analysis.linear import linearize
 from diagrams.builders import run_open_loop
 from systems.plants import (
     Ackermann,
@@ -238,29 +238,21 @@ def test_pendulum_energy_is_conserved_without_damping(session):
     pendulum = Pendulum(damping=0.0)
     _, x = run_open_loop(pendulum, [0.0], 5.0, session=session, x0=[1.0, 0.0])["state"]
     energy = pendulum.energy(x)
-    # Default integrator accuracy 1e-3 relative, error controlled: energy drift well below 1 %.
-    assert np.ptp(energy) / energy[0] < 5e-3
+    # Error-controlled RK3 at 1e-6 relative accuracy: the energy drifts by < 1e-4.
+    assert np.ptp(energy) / energy[0] < 1e-4
 
 
 def test_linearisations_match_closed_forms():
     pendulum = Pendulum(mass=2.0, length=0.5, damping=0.3)
-    plant = Plant(pendulum)
-    context = plant.CreateDefaultContext()
     eq = pendulum.upright()
-    context.SetContinuousState(eq.x)
-    plant.get_input_port().FixValue(context, eq.u)
-    linear = Linearize(plant, context)
+    linear = linearize(Plant(pendulum), eq.x, eq.u)
     ml2 = 2.0 * 0.25
     np.testing.assert_allclose(linear.A(), [[0, 1], [9.81 / 0.5, -0.3 / ml2]], atol=1e-12)
     np.testing.assert_allclose(linear.B(), [[0], [1 / ml2]], atol=1e-12)
 
     cart_pole = CartPole(cart_mass=1.0, pole_mass=0.1, length=0.5)
-    plant = Plant(cart_pole)
-    context = plant.CreateDefaultContext()
     eq = cart_pole.upright()
-    context.SetContinuousState(eq.x)
-    plant.get_input_port().FixValue(context, eq.u)
-    linear = Linearize(plant, context)
+    linear = linearize(Plant(cart_pole), eq.x, eq.u)
     g, mc, mp, l = 9.81, 1.0, 0.1, 0.5
     A = np.zeros((4, 4))
     A[0, 2] = A[1, 3] = 1.0
@@ -268,6 +260,25 @@ def test_linearisations_match_closed_forms():
     A[3, 1] = (mc + mp) * g / (mc * l)
     np.testing.assert_allclose(linear.A(), A, atol=1e-12)
     np.testing.assert_allclose(linear.B().ravel(), [0, 0, 1 / mc, 1 / (mc * l)], atol=1e-12)
+
+
+def test_linearize_names_ports_and_handles_discrete_and_off_equilibrium():
+    motor = linearize(Plant(DiscreteMotor()), [0.0], [0.0])
+    assert motor.time_period() == 1 / 64
+    np.testing.assert_allclose(motor.A(), [[0.98]])
+    with pytest.raises(ValueError, match="3 output ports; name one of: state, pose, wheel_speeds"):
+        linearize(Plant(Unicycle()), np.zeros(3), np.zeros(2))
+    with pytest.raises(ValueError, match="unknown output port 'posture'; valid: state, pose"):
+        linearize(Plant(Unicycle()), np.zeros(3), np.zeros(2), output_port="posture")
+    moving = linearize(
+        Plant(Unicycle()), [0, 0, 0.3], [1.0, 0.0], output_port="pose", equilibrium=False
+    )
+    np.testing.assert_allclose(moving.A()[:2, 2], [-np.sin(0.3), np.cos(0.3)])
+    # Affine form ẋ ≈ A x + B u + f0: exact at the expansion point.
+    x0, u0 = np.array([0, 0, 0.3]), np.array([1.0, 0.0])
+    np.testing.assert_allclose(
+        moving.A() @ x0 + moving.B() @ u0 + moving.f0(), [np.cos(0.3), np.sin(0.3), 0.0]
+    )
 
 
 def test_first_order_motor_reaches_63_percent_at_one_over_a(session):

@@ -141,6 +141,11 @@ def test_unknown_scenario_and_parameter_list_valid_names(capsys):
     assert "--set expects key=value" in capsys.readouterr().err
 
 
+def test_unknown_benchmark_lists_valid_names(capsys):
+    assert main(["bench", "planets"]) == 2
+    assert "unknown benchmark 'planets'; valid: plants" in capsys.readouterr().err
+
+
 def test_bad_parameter_values_surface_as_errors(capsys):
     assert main(["run", "motor-step", "--set", "a=-1"]) == 2
     assert "a must be finite and > 0; found -1.0" in capsys.readouterr().err

@@ -66,6 +66,7 @@ class RodPainter(LeafSystem):
     period : float
         Publish period [s] (also the replay frame period).
 
+    ``ForcedPublish`` also paints (the final frame of a simulation).
     Rod lengths are set with a scale on a unit cylinder, so they can change
     (a telescoping rod is drawn correctly). Non-finite inputs are not drawn
     (the last frame stays), so a faulty state never breaks the replay.
@@ -86,13 +87,17 @@ class RodPainter(LeafSystem):
             meshcat.SetObject(f"{prefix}/rod{i}", Cylinder(rod.radius, 1.0), rod.rgba)
         self.DeclarePeriodicPublishEvent(check_positive("period", period), 0.0, self._paint)
         self.DeclareInitializationPublishEvent(self._paint)
+        self.DeclareForcedPublishEvent(self._paint)
+
+    def rods(self, x) -> np.ndarray:
+        """End points ``(k, 2, 3)`` [m] of the rods drawn for input value ``x``."""
+        return np.asarray(self._rods_fn(np.asarray(x, float)), float)
 
     def _paint(self, context):
         x = self._input.Eval(context)
         if not np.all(np.isfinite(x)):
             return
-        ends = self._rods_fn(x)
-        for i, (start, end) in enumerate(ends):
+        for i, (start, end) in enumerate(self.rods(x)):
             pose, length = _rod_pose(start, end)
             path = f"{self._prefix}/rod{i}"
             self._meshcat.SetTransform(path, pose, context.get_time())
