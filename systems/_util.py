@@ -33,12 +33,13 @@ def stack(*columns):
 
 def clip(value, low, high):
     """Elementwise saturation ``min(max(value, low), high)`` for any scalar type."""
-    value = np.asarray(value)
-    if value.dtype == object:
-        return np.vectorize(
-            lambda v: drake_math.min(drake_math.max(v, low), high), otypes=[object]
-        )(value)
-    return np.clip(value, low, high)
+    array = np.asarray(value)
+    if array.dtype == object:
+        out = np.vectorize(lambda v: drake_math.min(drake_math.max(v, low), high), otypes=[object])(
+            array
+        )
+        return out[()] if out.ndim == 0 else out
+    return np.clip(array, low, high)
 
 
 def is_float_array(value) -> bool:

@@ -11,6 +11,8 @@ from systems.visualizers import (
     MakeCartPolePainter,
     MakeMobileBasePainter,
     MakePendulumPainter,
+    paint_obstacles,
+    paint_path,
 )
 
 
@@ -70,3 +72,10 @@ def test_painter_publishes_and_survives_non_finite_input(meshcat):
 def test_painter_rejects_a_non_meshcat():
     with pytest.raises(TypeError, match="meshcat must be a pydrake Meshcat; found str"):
         MakePendulumPainter("meshcat", Pendulum())
+
+
+def test_paths_and_obstacles_are_drawn(meshcat):
+    paint_path(meshcat, [[0, 0], [1, 0], [1, 1]], name="test_path")
+    paint_obstacles(meshcat, [[0.5, 0.5, 0.1], [1.5, 0.2, 0.3]], name="test_obstacles")
+    assert meshcat.HasPath("test_path")
+    assert meshcat.HasPath("test_obstacles/0") and meshcat.HasPath("test_obstacles/1")

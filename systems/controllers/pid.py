@@ -1,0 +1,275 @@
+"""PID controllers with anti-windup, derivative on measurement and a derivative filter.
+
+One law (:func:`pid_terms`), two blocks: :class:`Pid` (continuous time) and
+:class:`DiscretePid` (sampled, backward-Euler integral). Both support
+scalar conversion to ``AutoDiffXd`` so a loop containing them can be
+linearised (``analysis.linear.linearize``).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from systems._util import check_choice, check_positive, clip, is_float_array
+
+
+class ControllerStatus(enum.IntEnum):
+    """Value of a controller's ``status`` output port."""
+
+    OK = 0
+    SATURATED = 1
+    INVALID_INPUT = 2  # non-finite reference or measurement: safe output (0) applied
+
+
+@dataclass(frozen=True)
+class PidConfig:
+    r"""Gains and options of a PID, in continuous-time units.
+
+    .. math::
+
+        u = \mathrm{sat}\Big(K_p e + I + K_d\,\dot d_f\Big),\qquad
+        \dot I = K_i e + K_b (u - u_{unsat})\ \text{(back-calculation)}
+
+    with ``e = r − y``; ``d`` is ``−y`` (derivative on measurement: no kick on
+    a reference step) or ``e``, low-pass filtered with time constant ``T_f``.
+    Clamping stops the integral while the output is saturated and the error
+    pushes further into saturation.
+
+    Parameters
+    ----------
+    kp : float
+        Proportional gain [control / error].
+    ki : float
+        Integral gain [control / (error·s)].
+    kd : float
+        Derivative gain [control·s / error].
+    u_min, u_max : float
+        Output limits (±inf: none).
+    anti_windup : {"clamping", "back-calculation", "none"}
+    back_calculation_gain : float
+        ``K_b`` [1/s] for back-calculation.
+    derivative_on : {"measurement", "error"}
+    derivative_filter : float
+        ``T_f`` [s] of the first-order derivative filter (> 0).
+    integral_limit : float
+        Bound on |∫e dt| [error·s] (inf: none), as in the course's exercise 3.
+    """
+
+    kp: float = 1.0
+    ki: float = 0.0
+    kd: float = 0.0
+    u_min: float = -np.inf
+    u_max: float = np.inf
+    anti_windup: str = "clamping"
+    back_calculation_gain: float = 1.0
+    derivative_on: str = "measurement"
+    derivative_filter: float = 0.01
+    integral_limit: float = np.inf
+
+    def __post_init__(self):
+        for name in ("kp", "ki", "kd"):
+            value = getattr(self, name)
+            if not np.isfinite(value):
+                raise ValueError(f"{name} must be finite; found {value}")
+        if not self.u_min < self.u_max:
+            raise ValueError(f"u_min must be < u_max; found {self.u_min} and {self.u_max}")
+        check_choice("anti_windup", self.anti_windup, ("clamping", "back-calculation", "none"))
+        check_choice("derivative_on", self.derivative_on, ("measurement", "error"))
+        check_positive("back_calculation_gain", self.back_calculation_gain)
+        check_positive("derivative_filter", self.derivative_filter)
+        check_positive("integral_limit", self.integral_limit, allow_inf=True)
+
+
+def pid_terms(config: PidConfig, error, integral, derivative):
+    """(u_unsat, u) from the error, the integral ∫e dt and the filtered derivative."""
+    u_unsat = config.kp * error + config.ki * integral + config.kd * derivative
+    return u_unsat, clip(u_unsat, config.u_min, config.u_max)
+
+
+def integral_rate(config: PidConfig, error, u_unsat, u):
+    """d/dt ∫e dt with the configured anti-windup (works for float and AutoDiffXd)."""
+    if config.anti_windup == "back-calculation" and config.ki != 0:
+        return error + config.back_calculation_gain * (u - u_unsat) / config.ki
+    if config.anti_windup == "clamping":
+        pushing_up = u_unsat > config.u_max and error * config.ki > 0
+        pushing_down = u_unsat < config.u_min and error * config.ki < 0
+        if pushing_up or pushing_down:
+            return 0.0 * error
+    return error
+
+
+def _status(u_unsat, u) -> float:
+    return float(ControllerStatus.SATURATED if u != u_unsat else ControllerStatus.OK)
+
+
+def _declare_pid_ports(system):
+    system._reference = system.DeclareVectorInputPort("reference", 1)
+    system._measurement = system.DeclareVectorInputPort("measurement", 1)
+
+
+def _read(system, context):
+    """(r, y, valid): non-finite float inputs are reported invalid."""
+    r = system._reference.Eval(context)[0]
+    y = system._measurement.Eval(context)[0]
+    valid = not is_float_array([r, y]) or bool(np.isfinite(r) and np.isfinite(y))
+    return r, y, valid
+
+
+@TemplateSystem.define("Pid_", T_list=(float, AutoDiffXd))
+def Pid_(T):
+    class Impl(LeafSystem_[T]):
+        """Continuous-time PID.
+
+        .. pydrake_system::
+
+            name: Pid
+            input_ports:
+            - reference
+            - measurement
+            output_ports:
+            - control
+            - status
+
+        State: ``(∫e dt, derivative-filter state)``. ``status`` is a
+        :class:`ControllerStatus`. On a non-finite input the output is 0 and
+        the states are frozen.
+        """
+
+        def _construct(self, config=PidConfig(), converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            if not isinstance(config, PidConfig):
+                raise TypeError(f"config must be a PidConfig; found {type(config).__name__}")
+            self.config = config
+            _declare_pid_ports(self)
+            self.DeclareContinuousState(2)
+            self.DeclareVectorOutputPort("control", 1, self._calc_control)
+            self.DeclareVectorOutputPort("status", 1, self._calc_status)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.config, converter=converter)
+
+        def _terms(self, context):
+            r, y, valid = _read(self, context)
+            integral, filtered = context.get_continuous_state_vector().CopyToVector()
+            error = r - y
+            signal = -y if self.config.derivative_on == "measurement" else error
+            derivative = (signal - filtered) / self.config.derivative_filter
+            u_unsat, u = pid_terms(self.config, error, integral, derivative)
+            return valid, error, derivative, u_unsat, u
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            valid, error, derivative, u_unsat, u = self._terms(context)
+            if not valid:
+                derivatives.get_mutable_vector().SetFromVector(np.zeros(2))
+                return
+            rate = integral_rate(self.config, error, u_unsat, u)
+            derivatives.get_mutable_vector().SetFromVector(np.array([rate, derivative]))
+
+        def _calc_control(self, context, output):
+            valid, *_, u = self._terms(context)
+            output.SetFromVector(np.array([u if valid else 0.0 * u]))
+
+        def _calc_status(self, context, output):
+            valid, *_, u_unsat, u = self._terms(context)
+            code = _status(u_unsat, u) if valid else float(ControllerStatus.INVALID_INPUT)
+            output.SetFromVector(np.array([code]) + 0.0 * u)
+
+    return Impl
+
+
+Pid = Pid_[None]
+
+
+@TemplateSystem.define("DiscretePid_", T_list=(float, AutoDiffXd))
+def DiscretePid_(T):
+    class Impl(LeafSystem_[T]):
+        r"""Sampled PID with gains in continuous-time units (period-aware).
+
+        .. pydrake_system::
+
+            name: DiscretePid
+            input_ports:
+            - reference
+            - measurement
+            output_ports:
+            - control
+            - status
+
+        At each sample k (period ``T`` [s]), with backward-Euler integration:
+
+        .. math::
+
+            I_k = I_{k-1} + T e_k,\qquad
+            D_k = \alpha D_{k-1} + (1-\alpha)\frac{d_k - d_{k-1}}{T},\quad
+            \alpha = \frac{T_f}{T_f + T}
+
+        The per-sample gains of a textbook loop are ``Ki·T`` and ``Kd/T``.
+        ``control`` is computed from the current input and the stored state
+        (direct feedthrough, no extra sample of delay); put a
+        ``ZeroOrderHold`` on a continuous measurement so the output is held
+        between samples. No derivative kick on the first sample.
+        State: ``(I, D, d_prev, started)``.
+        """
+
+        def _construct(self, config=PidConfig(), period=1.0 / 64.0, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            if not isinstance(config, PidConfig):
+                raise TypeError(f"config must be a PidConfig; found {type(config).__name__}")
+            self.config = config
+            self.period = check_positive("period", period)
+            _declare_pid_ports(self)
+            self._state = self.DeclareDiscreteState(4)
+            self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+            self.DeclareVectorOutputPort("control", 1, self._calc_control)
+            self.DeclareVectorOutputPort("status", 1, self._calc_status)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.config, other.period, converter=converter)
+
+        def _step(self, context):
+            """The next state and the output for the current sample."""
+            r, y, valid = _read(self, context)
+            integral, filtered, previous, started = context.get_discrete_state(
+                self._state
+            ).CopyToVector()
+            cfg, dt = self.config, self.period
+            error = r - y
+            signal = -y if cfg.derivative_on == "measurement" else error
+            raw = (signal - previous) / dt if started > 0.5 else 0.0 * signal
+            alpha = cfg.derivative_filter / (cfg.derivative_filter + dt)
+            derivative = alpha * filtered + (1.0 - alpha) * raw
+            trial = clip(integral + dt * error, -cfg.integral_limit, cfg.integral_limit)
+            u_unsat, u = pid_terms(cfg, error, trial, derivative)
+            if cfg.anti_windup != "none":
+                rate = integral_rate(cfg, error, u_unsat, u)
+                new_integral = clip(integral + dt * rate, -cfg.integral_limit, cfg.integral_limit)
+                u_unsat, u = pid_terms(cfg, error, new_integral, derivative)
+            else:
+                new_integral = trial
+            state = np.array([new_integral, derivative, signal, 1.0 + 0.0 * signal])
+            return valid, state, u_unsat, u
+
+        def _update(self, context, discrete_state):
+            valid, state, *_ = self._step(context)
+            if valid:
+                discrete_state.get_mutable_vector(self._state).SetFromVector(state)
+
+        def _calc_control(self, context, output):
+            valid, _, _, u = self._step(context)
+            output.SetFromVector(np.array([u if valid else 0.0 * u]))
+
+        def _calc_status(self, context, output):
+            valid, _, u_unsat, u = self._step(context)
+            code = _status(u_unsat, u) if valid else float(ControllerStatus.INVALID_INPUT)
+            output.SetFromVector(np.array([code]) + 0.0 * u)
+
+    return Impl
+
+
+DiscretePid = DiscretePid_[None]

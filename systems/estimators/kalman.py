@@ -1,0 +1,189 @@
+r"""Discrete Kalman filters: time-varying (linear) and extended (nonlinear plant).
+
+Both share one LeafSystem, :class:`DiscreteKalmanFilter`, that runs the
+predict / update cycle every period and outputs the innovation and its
+normalised squared value (NIS) for monitoring: for a consistent filter,
+:math:`\nu_k^\top S_k^{-1}\nu_k` is χ²-distributed with ``p`` degrees of freedom
+(mean = measurement dimension). Steady-state filters come from Drake:
+``SteadyStateKalmanFilter`` (continuous, a ``LuenbergerObserver``) and
+``DiscreteTimeSteadyStateKalmanFilter`` (the gain, for
+:class:`~systems.estimators.luenberger.DiscreteObserver`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from analysis.linear import as_matrix, state_space
+from systems._util import check_positive, check_vector, is_float_array
+from systems.plants.base import PlantModel
+
+
+def _covariance(name, value, n):
+    M = as_matrix(name, value, (n, n))
+    if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() < 0:
+        raise ValueError(f"{name} must be symmetric positive semidefinite")
+    return M
+
+
+class DiscreteKalmanFilter(LeafSystem):
+    r"""Kalman filter on a (possibly linearised) discrete model.
+
+    .. pydrake_system::
+
+        name: DiscreteKalmanFilter
+        input_ports:
+        - control
+        - measurement
+        output_ports:
+        - estimated_state
+        - covariance
+        - innovation
+        - nis
+
+    Each sample k (period ``T``): update with :math:`y_k`, then predict.
+
+    .. math::
+
+        \nu = y_k - h(\hat x^-),\ S = H P^- H^\top + V,\ K = P^-H^\top S^{-1},\
+        \hat x = \hat x^- + K\nu,\ P = (I-KH)P^-(I-KH)^\top + KVK^\top
+
+        \hat x^-_{k+1} = f(\hat x, u_k),\qquad P^-_{k+1} = F P F^\top + W
+
+    ``transition(x, u) -> (x_next, F)`` and ``measure(x) -> (y, H)`` give the
+    model and its Jacobians. Outputs: the corrected estimate x̂ [state
+    units], P (flattened n²), the innovation ν and the NIS
+    :math:`\nu^\top S^{-1}\nu`. A non-finite measurement skips the update
+    (prediction only) and reports NIS = NaN.
+    """
+
+    def __init__(
+        self, *, transition: Callable, measure: Callable, W, V, period, x0, P0, num_inputs
+    ):
+        super().__init__()
+        x0 = check_vector("x0", x0)
+        n = x0.size
+        self._W = _covariance("W", W, n)
+        self._P0 = _covariance("P0", P0, n)
+        y0, _ = measure(x0)
+        p = len(y0)
+        self._V = _covariance("V", V, p)
+        self._transition, self._measure = transition, measure
+        self._n, self._p = n, p
+        self._u = self.DeclareVectorInputPort("control", num_inputs)
+        self._y = self.DeclareVectorInputPort("measurement", p)
+        # State: predicted x̂⁻ (n), P⁻ (n²), corrected x̂ (n), P (n²), ν (p), NIS (1).
+        initial = np.concatenate(
+            [x0, self._P0.ravel(), x0, self._P0.ravel(), np.zeros(p), [np.nan]]
+        )
+        self._state = self.DeclareDiscreteState(BasicVector(initial))
+        self.DeclarePeriodicDiscreteUpdateEvent(check_positive("period", period), 0.0, self._update)
+        n2 = n * n
+        sl = {
+            "estimated_state": slice(n + n2, 2 * n + n2),
+            "covariance": slice(2 * n + n2, 2 * n + 2 * n2),
+            "innovation": slice(2 * n + 2 * n2, 2 * n + 2 * n2 + p),
+            "nis": slice(2 * n + 2 * n2 + p, 2 * n + 2 * n2 + p + 1),
+        }
+        for name, part in sl.items():
+            self.DeclareVectorOutputPort(
+                name,
+                part.stop - part.start,
+                lambda context, out, part=part: out.SetFromVector(
+                    context.get_discrete_state(self._state).CopyToVector()[part]
+                ),
+                prerequisites_of_calc={self.xd_ticket()},
+            )
+
+    def _update(self, context, discrete_state):
+        n, p = self._n, self._p
+        s = context.get_discrete_state(self._state).CopyToVector()
+        x_pred, P_pred = s[:n], s[n : n + n * n].reshape(n, n)
+        u, y = self._u.Eval(context), self._y.Eval(context)
+        x, P, nu, nis = x_pred, P_pred, np.zeros(p), np.nan
+        if is_float_array(y) and np.all(np.isfinite(y)):
+            y_hat, H = self._measure(x_pred)
+            nu = y - y_hat
+            S = H @ P_pred @ H.T + self._V
+            K = np.linalg.solve(S, H @ P_pred).T
+            x = x_pred + K @ nu
+            I_KH = np.eye(n) - K @ H
+            P = I_KH @ P_pred @ I_KH.T + K @ self._V @ K.T
+            nis = float(nu @ np.linalg.solve(S, nu))
+        x_next, F = self._transition(x, u)
+        P_next = F @ P @ F.T + self._W
+        P_next = 0.5 * (P_next + P_next.T)
+        out = np.concatenate([x_next, P_next.ravel(), x, P.ravel(), nu, [nis]])
+        discrete_state.get_mutable_vector(self._state).SetFromVector(out)
+
+
+def TimeVaryingKalmanFilter(A, B, C, W, V, *, period, x0, P0) -> DiscreteKalmanFilter:
+    """Linear discrete Kalman filter for x[k+1] = A x + B u + w, y = C x + v."""
+    A, B, C, _ = state_space(A, B, C)
+    return DiscreteKalmanFilter(
+        transition=lambda x, u: (A @ x + B @ u, A),
+        measure=lambda x: (C @ x, C),
+        W=W,
+        V=V,
+        period=period,
+        x0=x0,
+        P0=P0,
+        num_inputs=B.shape[1],
+    )
+
+
+def rk4_step(model: PlantModel, x, u, dt: float, substeps: int = 1):
+    """One ZOH step of ``model``'s continuous dynamics by RK4 (any scalar type)."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = model.dynamics(x, u)
+        k2 = model.dynamics(x + 0.5 * h * k1, u)
+        k3 = model.dynamics(x + 0.5 * h * k2, u)
+        k4 = model.dynamics(x + h * k3, u)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _jacobian(fn, x):
+    """(fn(x), ∂fn/∂x) by forward AutoDiffXd through the same code."""
+    ad = InitializeAutoDiff(np.asarray(x, float))[:, 0]
+    with np.errstate(all="ignore"):
+        out = np.asarray(fn(np.array(ad, dtype=object)), dtype=object).reshape(-1, 1)
+    return ExtractValue(out)[:, 0], ExtractGradient(out)
+
+
+def ExtendedKalmanFilter(
+    model: PlantModel, *, C=None, measure=None, W, V, period, x0, P0, substeps=4
+) -> DiscreteKalmanFilter:
+    r"""EKF for a continuous plant model under a zero-order-hold input.
+
+    The transition is ``substeps`` RK4 steps of ``model.dynamics`` over one
+    period; its Jacobian F and the measurement Jacobian H come from
+    ``AutoDiffXd`` through the plant's own dynamics (no hand-written
+    derivatives). Measure either linearly (``C``) or with ``measure(x)``
+    written generically over the scalar type.
+    """
+    if not isinstance(model, PlantModel) or model.period is not None:
+        raise TypeError("ExtendedKalmanFilter needs a continuous-time PlantModel")
+    dt = check_positive("period", period)
+    if (C is None) == (measure is None):
+        raise ValueError("give exactly one of C (linear measurement) or measure(x)")
+    h = (lambda x: as_matrix("C", C, (None, model.num_states)) @ x) if C is not None else measure
+
+    def transition(x, u):
+        return _jacobian(lambda z: rk4_step(model, z, u, dt, substeps), x)
+
+    return DiscreteKalmanFilter(
+        transition=transition,
+        measure=lambda x: _jacobian(h, x),
+        W=W,
+        V=V,
+        period=dt,
+        x0=x0,
+        P0=P0,
+        num_inputs=model.num_inputs,
+    )
