@@ -8,6 +8,8 @@ import numpy as np
 from pydrake.systems.framework import InputPortIndex, OutputPortIndex
 from pydrake.systems.primitives import FirstOrderTaylorApproximation, Linearize
 
+from systems._util import state_space
+
 
 def _port_index(system, kind: str, name: str | None):
     count = system.num_input_ports() if kind == "input" else system.num_output_ports()
@@ -78,38 +80,6 @@ def linearize(
 
 
 # --- matrices -------------------------------------------------------------------------
-
-
-def as_matrix(name: str, value, shape: tuple[int | None, int | None]) -> np.ndarray:
-    """A finite 2-D float array with the expected shape (None: any size on that axis)."""
-    array = np.atleast_2d(np.asarray(value, dtype=float))
-    ok = array.ndim == 2 and all(
-        e is None or e == f for e, f in zip(shape, array.shape, strict=True)
-    )
-    if not ok:
-        expected = "(" + ", ".join("n" if e is None else str(e) for e in shape) + ")"
-        raise ValueError(
-            f"Incompatible dimensions of {name}; expected {expected} but found {array.shape}"
-        )
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite")
-    return array
-
-
-def state_space(A, B=None, C=None, D=None):
-    """Validate and complete (A, B, C, D): missing B -> n×0, C -> identity, D -> zeros."""
-    A = as_matrix("A", A, (None, None))
-    n = A.shape[0]
-    if A.shape != (n, n):
-        raise ValueError(f"A must be square; found {A.shape}")
-    B = np.zeros((n, 0)) if B is None else as_matrix("B", B, (n, None))
-    C = np.eye(n) if C is None else as_matrix("C", C, (None, n))
-    D = (
-        np.zeros((C.shape[0], B.shape[1]))
-        if D is None
-        else as_matrix("D", D, (C.shape[0], B.shape[1]))
-    )
-    return A, B, C, D
 
 
 def discretize(A, B, period: float, method: str = "zoh"):

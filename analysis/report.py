@@ -78,7 +78,15 @@ def write_report(
     parts = [f"<h1>{html.escape(str(payload.get('scenario', 'report')))}</h1>"]
     if payload.get("description"):
         parts.append(f"<p>{html.escape(payload['description'])}</p>")
-    for key in ("metrics", "parameters"):
+    skip = {"scenario", "description", "report"}
+    summary = {
+        k: v
+        for k, v in payload.items()
+        if k not in skip and (v is None or isinstance(v, bool | int | float | str))
+    }
+    if summary:
+        parts += ["<h2>Summary</h2>", _table(summary)]
+    for key in ("metrics", "margins", "step", "parameters"):
         if payload.get(key):
             parts += [f"<h2>{key.capitalize()}</h2>", _table(payload[key])]
     if replay_html is not None:

@@ -38,6 +38,7 @@ class Scenario:
     parameters: Mapping[str, Any]
     metrics: tuple[str, ...]
     duration: float | None = None
+    loop: Callable[[SimpleNamespace], Any] | None = None
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Defaults merged with ``overrides`` (strings are parsed by the default's type)."""
@@ -63,8 +64,20 @@ class Scenario:
 _REGISTRY: dict[str, Scenario] = {}
 
 
-def register(name: str, *, description: str, metrics, duration: float | None = None, **parameters):
-    """Decorator registering ``fn(p, session)`` as scenario ``name``."""
+def register(
+    name: str,
+    *,
+    description: str,
+    metrics,
+    duration: float | None = None,
+    loop: Callable | None = None,
+    **parameters,
+):
+    """Decorator registering ``fn(p, session)`` as scenario ``name``.
+
+    ``loop(p)`` (optional) returns the loop that ``modelfirst analyze`` studies:
+    an ``analysis.loops.LoopSpec`` or an ``analysis.loops.EstimatorSpec``.
+    """
 
     def decorate(fn):
         if name in _REGISTRY:
@@ -73,7 +86,7 @@ def register(name: str, *, description: str, metrics, duration: float | None = N
         if duration is not None:
             params["duration"] = float(duration)
         _REGISTRY[name] = Scenario(
-            name, description, fn, MappingProxyType(params), tuple(metrics), duration
+            name, description, fn, MappingProxyType(params), tuple(metrics), duration, loop
         )
         return fn
 

@@ -36,6 +36,10 @@ class Session:
         self.progress_stream.write(f"\r[{bar}] {percent:3d}% {label}{end}")
         self.progress_stream.flush()
 
+    def quiet(self) -> Session:
+        """A session for inner simulations of a search: no Meshcat, no progress bar."""
+        return Session()
+
     def simulate(
         self, diagram, context, t_final: float, *, label="simulating", steps=50, accuracy=1e-6
     ):

@@ -121,6 +121,20 @@ def _read(system, context):
     return r, y, valid
 
 
+def _layout(config: PidConfig, derivative_size: int) -> dict[str, slice]:
+    """State slices: the integral only when ki != 0, the derivative part only when kd != 0."""
+    layout, n = {}, 0
+    if config.ki != 0:
+        layout["integral"], n = slice(n, n + 1), n + 1
+    if config.kd != 0:
+        layout["derivative"], n = slice(n, n + derivative_size), n + derivative_size
+    return layout
+
+
+def _num_states(layout) -> int:
+    return max((part.stop for part in layout.values()), default=0)
+
+
 @TemplateSystem.define("Pid_", T_list=(float, AutoDiffXd))
 def Pid_(T):
     class Impl(LeafSystem_[T]):
@@ -136,9 +150,10 @@ def Pid_(T):
             - control
             - status
 
-        State: ``(∫e dt, derivative-filter state)``. ``status`` is a
-        :class:`ControllerStatus`. On a non-finite input the output is 0 and
-        the states are frozen.
+        State: ``∫e dt`` (only when ki ≠ 0) and the derivative-filter state
+        (only when kd ≠ 0), so a P or PI controller has no hidden modes.
+        ``status`` is a :class:`ControllerStatus`. On a non-finite input the
+        output is 0 and the states are frozen.
         """
 
         def _construct(self, config=PidConfig(), converter=None):
@@ -146,8 +161,10 @@ def Pid_(T):
             if not isinstance(config, PidConfig):
                 raise TypeError(f"config must be a PidConfig; found {type(config).__name__}")
             self.config = config
+            self._layout = _layout(config, 1)
             _declare_pid_ports(self)
-            self.DeclareContinuousState(2)
+            if self._layout:
+                self.DeclareContinuousState(_num_states(self._layout))
             self.DeclareVectorOutputPort("control", 1, self._calc_control)
             self.DeclareVectorOutputPort("status", 1, self._calc_status)
 
@@ -156,20 +173,26 @@ def Pid_(T):
 
         def _terms(self, context):
             r, y, valid = _read(self, context)
-            integral, filtered = context.get_continuous_state_vector().CopyToVector()
-            error = r - y
-            signal = -y if self.config.derivative_on == "measurement" else error
-            derivative = (signal - filtered) / self.config.derivative_filter
-            u_unsat, u = pid_terms(self.config, error, integral, derivative)
+            x = context.get_continuous_state_vector().CopyToVector()
+            cfg, error = self.config, r - y
+            integral = x[self._layout["integral"]][0] if "integral" in self._layout else 0.0
+            derivative = 0.0
+            if "derivative" in self._layout:
+                signal = -y if cfg.derivative_on == "measurement" else error
+                derivative = (signal - x[self._layout["derivative"]][0]) / cfg.derivative_filter
+            u_unsat, u = pid_terms(cfg, error, integral, derivative)
             return valid, error, derivative, u_unsat, u
 
         def DoCalcTimeDerivatives(self, context, derivatives):
             valid, error, derivative, u_unsat, u = self._terms(context)
+            rates = np.zeros(_num_states(self._layout), dtype=object)
+            if "integral" in self._layout:
+                rates[self._layout["integral"]] = integral_rate(self.config, error, u_unsat, u)
+            if "derivative" in self._layout:
+                rates[self._layout["derivative"]] = derivative
             if not valid:
-                derivatives.get_mutable_vector().SetFromVector(np.zeros(2))
-                return
-            rate = integral_rate(self.config, error, u_unsat, u)
-            derivatives.get_mutable_vector().SetFromVector(np.array([rate, derivative]))
+                rates = np.zeros(rates.size)
+            derivatives.get_mutable_vector().SetFromVector(rates + 0.0 * u)
 
         def _calc_control(self, context, output):
             valid, *_, u = self._terms(context)
@@ -213,8 +236,8 @@ def DiscretePid_(T):
         ``control`` is computed from the current input and the stored state
         (direct feedthrough, no extra sample of delay); put a
         ``ZeroOrderHold`` on a continuous measurement so the output is held
-        between samples. No derivative kick on the first sample.
-        State: ``(I, D, d_prev, started)``.
+        between samples. No derivative kick on the first sample. State:
+        ``I`` (ki ≠ 0) and ``(D, d_prev, started)`` (kd ≠ 0).
         """
 
         def _construct(self, config=PidConfig(), period=1.0 / 64.0, converter=None):
@@ -223,9 +246,11 @@ def DiscretePid_(T):
                 raise TypeError(f"config must be a PidConfig; found {type(config).__name__}")
             self.config = config
             self.period = check_positive("period", period)
+            self._layout = _layout(config, 3)
             _declare_pid_ports(self)
-            self._state = self.DeclareDiscreteState(4)
-            self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+            if self._layout:
+                self._state = self.DeclareDiscreteState(_num_states(self._layout))
+                self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
             self.DeclareVectorOutputPort("control", 1, self._calc_control)
             self.DeclareVectorOutputPort("status", 1, self._calc_status)
 
@@ -235,30 +260,36 @@ def DiscretePid_(T):
         def _step(self, context):
             """The next state and the output for the current sample."""
             r, y, valid = _read(self, context)
-            integral, filtered, previous, started = context.get_discrete_state(
-                self._state
-            ).CopyToVector()
-            cfg, dt = self.config, self.period
+            cfg, dt, layout = self.config, self.period, self._layout
+            x = context.get_discrete_state(self._state).CopyToVector() if layout else []
             error = r - y
-            signal = -y if cfg.derivative_on == "measurement" else error
-            raw = (signal - previous) / dt if started > 0.5 else 0.0 * signal
-            alpha = cfg.derivative_filter / (cfg.derivative_filter + dt)
-            derivative = alpha * filtered + (1.0 - alpha) * raw
-            trial = clip(integral + dt * error, -cfg.integral_limit, cfg.integral_limit)
-            u_unsat, u = pid_terms(cfg, error, trial, derivative)
-            if cfg.anti_windup != "none":
+            nxt = np.zeros(_num_states(layout), dtype=object)
+            derivative = 0.0
+            if "derivative" in layout:
+                filtered, previous, started = x[layout["derivative"]]
+                signal = -y if cfg.derivative_on == "measurement" else error
+                raw = (signal - previous) / dt if started > 0.5 else 0.0 * signal
+                alpha = cfg.derivative_filter / (cfg.derivative_filter + dt)
+                derivative = alpha * filtered + (1.0 - alpha) * raw
+                nxt[layout["derivative"]] = [derivative, signal, 1.0 + 0.0 * signal]
+            integral = 0.0
+            if "integral" in layout:
+                limit = cfg.integral_limit
+                previous_integral = x[layout["integral"]][0]
+                integral = clip(previous_integral + dt * error, -limit, limit)
+            u_unsat, u = pid_terms(cfg, error, integral, derivative)
+            if "integral" in layout and cfg.anti_windup != "none":
                 rate = integral_rate(cfg, error, u_unsat, u)
-                new_integral = clip(integral + dt * rate, -cfg.integral_limit, cfg.integral_limit)
-                u_unsat, u = pid_terms(cfg, error, new_integral, derivative)
-            else:
-                new_integral = trial
-            state = np.array([new_integral, derivative, signal, 1.0 + 0.0 * signal])
-            return valid, state, u_unsat, u
+                integral = clip(previous_integral + dt * rate, -limit, limit)
+                u_unsat, u = pid_terms(cfg, error, integral, derivative)
+            if "integral" in layout:
+                nxt[layout["integral"]] = integral
+            return valid, nxt, u_unsat, u
 
         def _update(self, context, discrete_state):
-            valid, state, *_ = self._step(context)
+            valid, nxt, *_ = self._step(context)
             if valid:
-                discrete_state.get_mutable_vector(self._state).SetFromVector(state)
+                discrete_state.get_mutable_vector(self._state).SetFromVector(nxt)
 
         def _calc_control(self, context, output):
             valid, _, _, u = self._step(context)

@@ -7,8 +7,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from analysis.linear import as_matrix
-from systems._util import check_positive, check_vector, clip, is_float_array
+from systems._util import as_matrix, check_positive, check_vector, clip, is_float_array
 from systems.controllers.pid import ControllerStatus
 
 

@@ -1,5 +1,6 @@
 """Estimators: discrete Luenberger observer, Kalman filters (time-varying, extended)."""
 
+from systems.estimators.difference import BackwardDifference
 from systems.estimators.kalman import (
     DiscreteKalmanFilter,
     ExtendedKalmanFilter,
@@ -9,6 +10,7 @@ from systems.estimators.kalman import (
 from systems.estimators.luenberger import DiscreteObserver
 
 __all__ = [
+    "BackwardDifference",
     "DiscreteKalmanFilter",
     "DiscreteObserver",
     "ExtendedKalmanFilter",

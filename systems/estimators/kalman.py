@@ -18,8 +18,7 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from analysis.linear import as_matrix, state_space
-from systems._util import check_positive, check_vector, is_float_array
+from systems._util import as_matrix, check_positive, check_vector, state_space
 from systems.plants.base import PlantModel
 
 
@@ -45,20 +44,24 @@ class DiscreteKalmanFilter(LeafSystem):
         - innovation
         - nis
 
-    Each sample k (period ``T``): update with :math:`y_k`, then predict.
+    Each sample k (period ``T``) predicts with the input applied over the last
+    period, then corrects with :math:`y_k` ("current estimator": the output is
+    :math:`\hat x_{k|k}`, so a feedback law reading it at :math:`t_k` acts on
+    the freshest estimate, and the input the filter predicts with is the one
+    the plant really received):
 
     .. math::
 
+        \hat x^- = f(\hat x_{k-1}, u_{k-1}),\quad P^- = F P_{k-1} F^\top + W
+
         \nu = y_k - h(\hat x^-),\ S = H P^- H^\top + V,\ K = P^-H^\top S^{-1},\
-        \hat x = \hat x^- + K\nu,\ P = (I-KH)P^-(I-KH)^\top + KVK^\top
+        \hat x_k = \hat x^- + K\nu,\ P_k = (I-KH)P^-(I-KH)^\top + KVK^\top
 
-        \hat x^-_{k+1} = f(\hat x, u_k),\qquad P^-_{k+1} = F P F^\top + W
-
-    ``transition(x, u) -> (x_next, F)`` and ``measure(x) -> (y, H)`` give the
-    model and its Jacobians. Outputs: the corrected estimate x̂ [state
-    units], P (flattened n²), the innovation ν and the NIS
-    :math:`\nu^\top S^{-1}\nu`. A non-finite measurement skips the update
-    (prediction only) and reports NIS = NaN.
+    At k = 0 the prior is ``(x0, P0)``. ``transition(x, u) -> (x_next, F)`` and
+    ``measure(x) -> (y, H)`` give the model and its Jacobians. Outputs: x̂
+    [state units], P (flattened n²), the innovation ν and the NIS
+    :math:`\nu^\top S^{-1}\nu`. A non-finite measurement skips the
+    correction (prediction only) and reports NIS = NaN.
     """
 
     def __init__(
@@ -76,20 +79,18 @@ class DiscreteKalmanFilter(LeafSystem):
         self._n, self._p = n, p
         self._u = self.DeclareVectorInputPort("control", num_inputs)
         self._y = self.DeclareVectorInputPort("measurement", p)
-        # State: predicted x̂⁻ (n), P⁻ (n²), corrected x̂ (n), P (n²), ν (p), NIS (1).
-        initial = np.concatenate(
-            [x0, self._P0.ravel(), x0, self._P0.ravel(), np.zeros(p), [np.nan]]
-        )
+        # State: x̂ (n), P (n²), ν (p), NIS (1), started (1).
+        initial = np.concatenate([x0, self._P0.ravel(), np.zeros(p), [np.nan, 0.0]])
         self._state = self.DeclareDiscreteState(BasicVector(initial))
         self.DeclarePeriodicDiscreteUpdateEvent(check_positive("period", period), 0.0, self._update)
         n2 = n * n
-        sl = {
-            "estimated_state": slice(n + n2, 2 * n + n2),
-            "covariance": slice(2 * n + n2, 2 * n + 2 * n2),
-            "innovation": slice(2 * n + 2 * n2, 2 * n + 2 * n2 + p),
-            "nis": slice(2 * n + 2 * n2 + p, 2 * n + 2 * n2 + p + 1),
+        parts = {
+            "estimated_state": slice(0, n),
+            "covariance": slice(n, n + n2),
+            "innovation": slice(n + n2, n + n2 + p),
+            "nis": slice(n + n2 + p, n + n2 + p + 1),
         }
-        for name, part in sl.items():
+        for name, part in parts.items():
             self.DeclareVectorOutputPort(
                 name,
                 part.stop - part.start,
@@ -102,22 +103,23 @@ class DiscreteKalmanFilter(LeafSystem):
     def _update(self, context, discrete_state):
         n, p = self._n, self._p
         s = context.get_discrete_state(self._state).CopyToVector()
-        x_pred, P_pred = s[:n], s[n : n + n * n].reshape(n, n)
-        u, y = self._u.Eval(context), self._y.Eval(context)
-        x, P, nu, nis = x_pred, P_pred, np.zeros(p), np.nan
-        if is_float_array(y) and np.all(np.isfinite(y)):
-            y_hat, H = self._measure(x_pred)
+        x, P, started = s[:n], s[n : n + n * n].reshape(n, n), s[-1]
+        if started:
+            x, F = self._transition(x, self._u.Eval(context))
+            P = F @ P @ F.T + self._W
+        y = self._y.Eval(context)
+        nu, nis = np.zeros(p), np.nan
+        if np.all(np.isfinite(y)):
+            y_hat, H = self._measure(x)
             nu = y - y_hat
-            S = H @ P_pred @ H.T + self._V
-            K = np.linalg.solve(S, H @ P_pred).T
-            x = x_pred + K @ nu
+            S = H @ P @ H.T + self._V
+            K = np.linalg.solve(S, H @ P).T
+            x = x + K @ nu
             I_KH = np.eye(n) - K @ H
-            P = I_KH @ P_pred @ I_KH.T + K @ self._V @ K.T
+            P = I_KH @ P @ I_KH.T + K @ self._V @ K.T
             nis = float(nu @ np.linalg.solve(S, nu))
-        x_next, F = self._transition(x, u)
-        P_next = F @ P @ F.T + self._W
-        P_next = 0.5 * (P_next + P_next.T)
-        out = np.concatenate([x_next, P_next.ravel(), x, P.ravel(), nu, [nis]])
+        P = 0.5 * (P + P.T)
+        out = np.concatenate([x, P.ravel(), nu, [nis, 1.0]])
         discrete_state.get_mutable_vector(self._state).SetFromVector(out)
 
 

@@ -6,8 +6,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from analysis.linear import as_matrix, state_space
-from systems._util import check_positive, check_vector, is_float_array
+from systems._util import as_matrix, check_positive, check_vector, is_float_array, state_space
 
 
 class DiscreteObserver(LeafSystem):

@@ -6,6 +6,7 @@ from systems.plants.cart_pole import CartPole
 from systems.plants.dc_motor import DcMotor, DcMotorCurrent, DiscreteMotor
 from systems.plants.double_integrator import DoubleIntegrator
 from systems.plants.holonomic import Holonomic
+from systems.plants.linear import LinearPlant
 from systems.plants.pendulum import Pendulum
 from systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
 from systems.plants.unicycle import Unicycle
@@ -19,6 +20,7 @@ __all__ = [
     "DoubleIntegrator",
     "Equilibrium",
     "Holonomic",
+    "LinearPlant",
     "MakePlanarArmMultibody",
     "OutputSpec",
     "Pendulum",
