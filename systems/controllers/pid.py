@@ -39,7 +39,9 @@ class PidConfig:
     with ``e = r − y``; ``d`` is ``−y`` (derivative on measurement: no kick on
     a reference step) or ``e``, low-pass filtered with time constant ``T_f``.
     Clamping stops the integral while the output is saturated and the error
-    pushes further into saturation.
+    pushes further into saturation; the stop is blended over ``clamping_band``
+    (control units) beyond the limit, so the continuous-time law is Lipschitz
+    and the integrator does not chatter on the saturation boundary.
 
     Parameters
     ----------
@@ -54,6 +56,8 @@ class PidConfig:
     anti_windup : {"clamping", "back-calculation", "none"}
     back_calculation_gain : float
         ``K_b`` [1/s] for back-calculation.
+    clamping_band : float
+        Width [control units] over which clamping fades the integral out.
     derivative_on : {"measurement", "error"}
     derivative_filter : float
         ``T_f`` [s] of the first-order derivative filter (> 0).
@@ -68,6 +72,7 @@ class PidConfig:
     u_max: float = np.inf
     anti_windup: str = "clamping"
     back_calculation_gain: float = 1.0
+    clamping_band: float = 1e-3
     derivative_on: str = "measurement"
     derivative_filter: float = 0.01
     integral_limit: float = np.inf
@@ -82,6 +87,7 @@ class PidConfig:
         check_choice("anti_windup", self.anti_windup, ("clamping", "back-calculation", "none"))
         check_choice("derivative_on", self.derivative_on, ("measurement", "error"))
         check_positive("back_calculation_gain", self.back_calculation_gain)
+        check_positive("clamping_band", self.clamping_band)
         check_positive("derivative_filter", self.derivative_filter)
         check_positive("integral_limit", self.integral_limit, allow_inf=True)
 
@@ -97,10 +103,11 @@ def integral_rate(config: PidConfig, error, u_unsat, u):
     if config.anti_windup == "back-calculation" and config.ki != 0:
         return error + config.back_calculation_gain * (u - u_unsat) / config.ki
     if config.anti_windup == "clamping":
-        pushing_up = u_unsat > config.u_max and error * config.ki > 0
-        pushing_down = u_unsat < config.u_min and error * config.ki < 0
-        if pushing_up or pushing_down:
-            return 0.0 * error
+        band = config.clamping_band
+        if error * config.ki > 0:
+            return error * (1.0 - clip((u_unsat - config.u_max) / band, 0.0, 1.0))
+        if error * config.ki < 0:
+            return error * (1.0 - clip((config.u_min - u_unsat) / band, 0.0, 1.0))
     return error
 
 
@@ -114,11 +121,11 @@ def _declare_pid_ports(system):
 
 
 def _read(system, context):
-    """(r, y, valid): non-finite float inputs are reported invalid."""
+    """(r, y, valid): non-finite float inputs are reported invalid (and read as 0)."""
     r = system._reference.Eval(context)[0]
     y = system._measurement.Eval(context)[0]
     valid = not is_float_array([r, y]) or bool(np.isfinite(r) and np.isfinite(y))
-    return r, y, valid
+    return (r, y, True) if valid else (0.0, 0.0, False)
 
 
 def _layout(config: PidConfig, derivative_size: int) -> dict[str, slice]:
@@ -196,12 +203,12 @@ def Pid_(T):
 
         def _calc_control(self, context, output):
             valid, *_, u = self._terms(context)
-            output.SetFromVector(np.array([u if valid else 0.0 * u]))
+            output.SetFromVector(np.array([u]) if valid else np.zeros(1))
 
         def _calc_status(self, context, output):
             valid, *_, u_unsat, u = self._terms(context)
             code = _status(u_unsat, u) if valid else float(ControllerStatus.INVALID_INPUT)
-            output.SetFromVector(np.array([code]) + 0.0 * u)
+            output.SetFromVector(np.array([code]))
 
     return Impl
 
@@ -293,12 +300,12 @@ def DiscretePid_(T):
 
         def _calc_control(self, context, output):
             valid, _, _, u = self._step(context)
-            output.SetFromVector(np.array([u if valid else 0.0 * u]))
+            output.SetFromVector(np.array([u]) if valid else np.zeros(1))
 
         def _calc_status(self, context, output):
             valid, _, u_unsat, u = self._step(context)
             code = _status(u_unsat, u) if valid else float(ControllerStatus.INVALID_INPUT)
-            output.SetFromVector(np.array([code]) + 0.0 * u)
+            output.SetFromVector(np.array([code]))
 
     return Impl
 
