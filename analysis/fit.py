@@ -33,19 +33,21 @@ class FirstOrderStep:
 
 
 def fit_first_order_step(t, y, *, step_size: float, step_time: float = 0.0) -> FirstOrderStep:
-    """Static gain from the final value, τ from the 63.2 % crossing (interpolated).
+    r"""Static gain from the final value; τ from a least-squares fit of
+    :math:`\ln(1 - y/y_\infty) = -(t - t_0)/\tau` over the 5–95 % part of the rise.
 
-    ``y`` must start at rest (y = 0 before the step) and have settled by the end.
+    Exact for a first-order response whatever the sampling (no interpolation
+    of a crossing). ``y`` must start at rest and have settled by the end.
     """
     t, y = np.asarray(t, float), np.asarray(y, float)
     if t.shape != y.shape or t.ndim != 1 or t.size < 3:
         raise ValueError(f"t and y must be equal 1-D arrays; found {t.shape} and {y.shape}")
     final = y[-1]
-    gain = final / step_size
-    target = (1.0 - np.exp(-1.0)) * final
-    above = np.flatnonzero(np.abs(y) >= abs(target))
-    if final == 0.0 or above.size == 0 or above[0] == 0:
-        raise ValueError("the response never crosses 63.2 % of its final value")
-    k = above[0]
-    t_cross = np.interp(abs(target), np.abs(y[k - 1 : k + 1]), t[k - 1 : k + 1])
-    return FirstOrderStep(float(gain), float(t_cross - step_time), float(step_time))
+    if final == 0.0:
+        raise ValueError("the response has no final value to fit (y[-1] = 0)")
+    ratio = y / final
+    rising = (t >= step_time) & (ratio > 0.05) & (ratio < 0.95)
+    if np.count_nonzero(rising) < 2:
+        raise ValueError("too few samples between 5 % and 95 % of the final value")
+    slope, _ = np.polyfit(t[rising], np.log1p(-ratio[rising]), 1)
+    return FirstOrderStep(float(final / step_size), float(-1.0 / slope), float(step_time))

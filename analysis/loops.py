@@ -180,6 +180,11 @@ class EstimatorSpec:
     C: np.ndarray
     L: np.ndarray
     period: float | None
+    output_index: int = 0  # which error component the response shows
+
+    def closed_loop(self):
+        """(A − L C, no input, identity): the estimation-error dynamics."""
+        return self.A - self.L @ self.C, None, np.eye(self.A.shape[0])
 
 
 def _report(A_cl, plant, period) -> dict:
@@ -200,10 +205,9 @@ def _report(A_cl, plant, period) -> dict:
 
 def analyze(spec: LoopSpec | EstimatorSpec):
     """Poles, stability, controllability/observability (PBH) and, for a loop with one
-    input, margins. Returns (JSON-ready dict, LinearLoop or None)."""
+    input, margins. Returns (JSON-ready dict, LinearLoop or the EstimatorSpec)."""
     if isinstance(spec, EstimatorSpec):
-        A_err = spec.A - spec.L @ spec.C
-        return _report(A_err, (spec.A, spec.B, spec.C), spec.period), None
+        return _report(spec.closed_loop()[0], (spec.A, spec.B, spec.C), spec.period), spec
     loop = LinearLoop.from_spec(spec)
     A, B, C, _ = loop.plant
     result = _report(loop.closed_loop()[0], (A, B, C), loop.period)

@@ -15,6 +15,8 @@ def test_readme_python_examples_run(capsys):
     assert "final pose" in capsys.readouterr().out
     assert namespace["xdot"].shape == (1000, 4)
     assert namespace["A"][3, 1] > 0  # upright cart-pole is unstable
+    assert namespace["report"]["stable"] is True
+    assert namespace["report"]["margins"]["phase_deg"] >= 60.0  # LQR guarantee
 
 
 def test_quick_start_has_exactly_two_commands_and_ci_runs_the_second():

@@ -1,0 +1,106 @@
+"""What the CLI commands do, as library functions returning (payload, report path).
+
+``diagrams.cli`` only parses arguments and prints; tests call these directly.
+"""
+
+from __future__ import annotations
+
+import sys
+from types import SimpleNamespace
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from analysis.loops import LinearLoop, analyze, critical_delay
+from analysis.plots import bode_nyquist, closed_loop_response, pole_map, response_figure
+from analysis.report import to_jsonable, write_report
+from analysis.response import step_metrics
+from diagrams.benchmarks import get_benchmark
+from diagrams.registry import get_scenario, scenarios
+from diagrams.session import cli_session
+
+
+def parse_overrides(pairs) -> dict[str, str]:
+    """``["k=v", ...]`` (from ``--set``) -> ``{k: v}``."""
+    out = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects key=value; found {pair!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _finish(payload, out, figures=None, replay=None):
+    report = None
+    if out is not None:
+        report = write_report(out, payload, figures, replay)  # closes the figures
+        payload["report"] = str(report)
+    else:
+        for figure in (figures or {}).values():
+            plt.close(figure)
+    return to_jsonable(payload), report
+
+
+def run_command(name, pairs=(), *, meshcat=False, out=None):
+    """``modelfirst run``: simulate a scenario, optionally record Meshcat and report."""
+    scenario = get_scenario(name)
+    session = cli_session(meshcat=meshcat or out is not None)
+    if meshcat:
+        print(f"Meshcat: {session.meshcat.web_url()}", file=sys.stderr)
+    if session.meshcat is not None:
+        session.meshcat.StartRecording(frames_per_second=32.0)
+    params, result = scenario.run(parse_overrides(pairs), session=session)
+    payload = {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "parameters": params,
+        "metrics": result.metrics,
+        **result.data,
+    }
+    replay = None
+    if out is not None and session.meshcat is not None:
+        session.meshcat.StopRecording()
+        session.meshcat.PublishRecording()
+        replay = session.meshcat.StaticHtml()
+    return _finish(payload, out, result.figures, replay)
+
+
+def analyze_command(name, pairs=(), *, out=None):
+    """``modelfirst analyze``: poles, PBH ranks, margins, response and delay of a loop."""
+    scenario = get_scenario(name)
+    if scenario.loop is None:
+        with_loops = [s.name for s in scenarios().values() if s.loop is not None]
+        raise ValueError(f"scenario {name!r} defines no loop; valid: {', '.join(with_loops)}")
+    params = scenario.resolve(parse_overrides(pairs))
+    result, loop = analyze(scenario.loop(SimpleNamespace(**params)))
+    payload = {"scenario": scenario.name, "description": scenario.description, "parameters": params}
+    payload.update(result)
+    figures = {
+        "Pole map": pole_map(
+            result["poles"], result["period_s"], open_loop=result["open_loop_poles"]
+        )
+    }
+    A_cl, B_r, C_cl = loop.closed_loop()
+    x0 = None
+    if B_r is None:  # a regulator or an observer: response to an initial offset
+        x0 = np.zeros(A_cl.shape[0])
+        x0[loop.output_index] = 0.1
+    t, y = closed_loop_response(A_cl, B_r, C_cl, loop.period, loop.output_index, x0)
+    figures["Closed-loop response"] = response_figure(t, y, step=B_r is not None)
+    if B_r is not None and result["stable"] and abs(y[-1]) > 1e-12:
+        payload["step"] = step_metrics(t, y, 1.0).as_dict()
+    if "margins" in result:
+        figures["Loop transfer L (broken at the plant input)"] = bode_nyquist(
+            *loop.loop_transfer(), loop.period
+        )
+    if isinstance(loop, LinearLoop) and loop.period is not None:
+        d, _ = critical_delay(loop)
+        payload["critical_delay_s"] = d * loop.period if d is not None else None
+    return _finish(payload, out, figures)
+
+
+def bench_command(name, *, out=None):
+    """``modelfirst bench``: timings with a same-run baseline."""
+    payload = get_benchmark(name)(cli_session(meshcat=False))
+    return _finish({"scenario": f"bench {name}", **payload}, out)
