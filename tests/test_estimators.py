@@ -3,11 +3,16 @@ steady-state oracle, AutoDiff Jacobians; noise and quantisation blocks."""
 
 import numpy as np
 import pytest
-from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
+from pydrake.systems.estimators import (
+    DiscreteTimeSteadyStateKalmanFilter,
+    LuenbergerObserver,
+    SteadyStateKalmanFilter,
+)
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
 from analysis.design import observer_gain
 from analysis.linear import discretize
+from analysis.response import ramp_error
 from diagrams.builders import simulate_plant
 from diagrams.session import Session
 from systems.estimators import (
@@ -17,7 +22,7 @@ from systems.estimators import (
     TimeVaryingKalmanFilter,
     rk4_step,
 )
-from systems.plants import DcMotorCurrent, LinearPlant, Pendulum
+from systems.plants import DcMotorCurrent, LinearPlant, Pendulum, Plant
 from systems.sensors import AddGaussianNoise, Quantizer
 
 A = np.array([[1.0, 0.05], [-0.1, 0.95]])
@@ -221,3 +226,32 @@ def test_kalman_configuration_errors(kwargs, match):
     args = dict(W=np.eye(2), V=[[1.0]], period=0.1, x0=np.zeros(2), P0=np.eye(2)) | kwargs
     with pytest.raises(ValueError, match=match):
         TimeVaryingKalmanFilter(A, B, C, **args)
+
+
+def test_drakes_continuous_observers_work_on_our_plants():
+    # Drake's LuenbergerObserver and SteadyStateKalmanFilter take our Plant as it is
+    # (it has one input and, for this motor, one output: the full state).
+    motor = DcMotorCurrent()
+    plant = Plant(motor)
+    context = plant.CreateDefaultContext()
+    plant.get_input_port().FixValue(context, [0.0])
+    L = motor.A + 20.0 * np.eye(2)  # A − L·I = −20 I
+    observer = LuenbergerObserver(plant, context, L)
+    obs_context = observer.CreateDefaultContext()
+    xhat, y, u = np.array([0.1, -0.2]), np.array([1.0, 0.5]), np.array([2.0])
+    obs_context.SetContinuousState(xhat)
+    observer.GetInputPort("observed_system_output").FixValue(obs_context, y)
+    observer.GetInputPort("observed_system_input").FixValue(obs_context, u)
+    expected = motor.A @ xhat + motor.B @ u + L @ (y - xhat)
+    np.testing.assert_allclose(observer.EvalTimeDerivatives(obs_context).CopyToVector(), expected)
+    # The Kalman builder linearises our plant through AutoDiffXd.
+    kalman = SteadyStateKalmanFilter(plant, context, W=np.diag([1e-3, 1e-3]), V=1e-2 * np.eye(2))
+    assert kalman.GetOutputPort("estimated_state").size() == 2
+
+
+def test_ramp_error_of_a_type_1_loop_is_slope_over_kv():
+    # ẋ = u, u = Kp(r − x), r = s·t: steady ramp error s/Kp.
+    t = np.linspace(0, 20, 2001)
+    kp, slope = 2.0, 0.5
+    y = slope * t - slope / kp * (1 - np.exp(-kp * t))
+    assert ramp_error(t, y, slope) == pytest.approx(slope / kp, rel=1e-9)
