@@ -629,7 +629,7 @@ def pendulum_kalman(p, session):
     return ScenarioResult(metrics, {"Control: Kalman vs raw derivative": fig})
 
 
-def _delay_loop(p, delay_steps=0):
+def _delay_loop(p):
     _, _, Ad, Bd, K = _pendulum_design(p)
     return LoopSpec(
         plant=Plant(LinearPlant(Ad, Bd, period=p.period)),
