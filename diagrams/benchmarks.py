@@ -117,3 +117,151 @@ def bench_plants(session: Session) -> dict:
         },
     ]
     return {"benchmark": "plants", "rows": rows}
+
+
+def grid_graph(free: np.ndarray, *, diagonal: bool = True):
+    """The grid as a scipy sparse graph with A*'s moves (no corner cutting): the oracle."""
+    from scipy.sparse import coo_matrix
+
+    rows, cols = free.shape
+    index = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, weight = [], [], []
+    moves = [(0, 1, 1.0), (1, 0, 1.0)] + (
+        [(1, 1, np.sqrt(2)), (1, -1, np.sqrt(2))] if diagonal else []
+    )
+    for di, dj, w in moves:
+        a = (slice(0, rows - di), slice(max(0, -dj), cols - max(0, dj)))
+        b = (slice(di, rows), slice(max(0, dj), cols + min(0, dj)))
+        ok = free[a] & free[b]
+        if di and dj:
+            ok &= free[(slice(0, rows - di), b[1])] & free[(b[0], a[1])]
+        src.append(index[a][ok])
+        dst.append(index[b][ok])
+        weight.append(np.full(int(ok.sum()), w))
+    src, dst, weight = map(np.concatenate, (src, dst, weight))
+    n = rows * cols
+    graph = coo_matrix((np.r_[weight, weight], (np.r_[src, dst], np.r_[dst, src])), shape=(n, n))
+    return graph.tocsr()
+
+
+def heapq_astar(free: np.ndarray, start, goal) -> float:
+    """Textbook pure-Python A* (heapq, octile): the baseline the course would write."""
+    import heapq
+
+    rows, cols = free.shape
+    g = {start: 0.0}
+    heap = [(0.0, start)]
+    closed = set()
+    gi, gj = goal
+    while heap:
+        _, node = heapq.heappop(heap)
+        if node in closed:
+            continue
+        if node == goal:
+            return g[node]
+        closed.add(node)
+        i, j = node
+        for di, dj, w in (
+            (-1, 0, 1.0),
+            (1, 0, 1.0),
+            (0, -1, 1.0),
+            (0, 1, 1.0),
+            (-1, -1, 1.4142135623730951),
+            (-1, 1, 1.4142135623730951),
+            (1, -1, 1.4142135623730951),
+            (1, 1, 1.4142135623730951),
+        ):
+            ni, nj = i + di, j + dj
+            if not (0 <= ni < rows and 0 <= nj < cols and free[ni, nj]):
+                continue
+            if di and dj and not (free[i, nj] and free[ni, j]):
+                continue
+            cost = g[node] + w
+            if cost < g.get((ni, nj), np.inf):
+                g[(ni, nj)] = cost
+                dx, dy = abs(nj - gj), abs(ni - gi)
+                heapq.heappush(
+                    heap, (cost + dx + dy + (1.4142135623730951 - 2) * min(dx, dy), (ni, nj))
+                )
+    return np.inf
+
+
+def _random_cells(size: int, density: float, *, seed: int):
+    from planners.grid import OccupancyGrid
+
+    occupied = np.random.default_rng(seed).random((size, size)) < density
+    occupied[0, 0] = occupied[-1, -1] = False
+    return OccupancyGrid(occupied, 0.1)
+
+
+@benchmark("planners")
+def bench_planners(session: Session) -> dict:
+    """Grid A* on grid-20 and on the 1000×1000 grid-large map, against scipy's
+    Dijkstra (graph build timed apart) and a pure-Python heapq A*, same run."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from diagrams.scenarios.planning import GRID20_BLOCKS, GRID20_WALLS, large_map
+    from planners.grid import OccupancyGrid, astar
+
+    rows = []
+    cases = [
+        (
+            "grid-20 (20×20, inflated 2 cells)",
+            OccupancyGrid.from_shapes(
+                (2.0, 2.0), resolution=0.1, circles=GRID20_BLOCKS, polygons=GRID20_WALLS
+            ).inflate(0.2),
+            (0.25, 0.25),
+            (1.75, 1.75),
+            200,
+        ),
+        (
+            "grid-large (1000×1000, 400 circles, inflated 0.3 m)",
+            large_map(400, 0, (1.0, 1.0), (99.0, 99.0)).inflate(0.3),
+            (1.0, 1.0),
+            (99.0, 99.0),
+            7,
+        ),
+        (
+            "random cells (1000×1000, 25 % occupied, no inflation)",
+            _random_cells(1000, 0.25, seed=0),
+            (0.05, 0.05),
+            (99.95, 99.95),
+            7,
+        ),
+    ]
+    for k, (name, grid, start, goal, repeat) in enumerate(cases):
+        ours = astar(grid, start, goal)
+        t_ours = median_seconds(
+            lambda grid=grid, start=start, goal=goal: astar(grid, start, goal), repeat=repeat
+        )
+        free = ~grid.occupied
+        s, t = grid.world_to_cell(start), grid.world_to_cell(goal)
+        t_build = median_seconds(lambda free=free: grid_graph(free), repeat=max(1, repeat // 4))
+        graph = grid_graph(free)
+        cols = grid.shape[1]
+        src, dst = s[0] * cols + s[1], t[0] * cols + t[1]
+        t_dijkstra = median_seconds(
+            lambda graph=graph, src=src: dijkstra(graph, indices=src), repeat=max(1, repeat // 4)
+        )
+        oracle = dijkstra(graph, indices=src)[dst] * grid.resolution
+        t_heapq = median_seconds(
+            lambda free=free, s=s, t=t: heapq_astar(free, s, t), repeat=max(1, min(3, repeat // 2))
+        )
+        rows.append(
+            {
+                "case": name,
+                "ours": "numba A* (octile)",
+                "ours_ms": t_ours * 1e3,
+                "expansions": ours.expansions,
+                "path_cost_m": ours.cost,
+                "oracle_cost_m": float(oracle),
+                "baseline": "scipy.sparse.csgraph.dijkstra",
+                "baseline_ms": t_dijkstra * 1e3,
+                "baseline_graph_build_ms": t_build * 1e3,
+                "speedup_vs_dijkstra": t_dijkstra / t_ours,
+                "python_heapq_astar_ms": t_heapq * 1e3,
+                "speedup_vs_heapq": t_heapq / t_ours,
+            }
+        )
+        session.progress((k + 1) / len(cases), "bench planners")
+    return {"benchmark": "planners", "rows": rows}

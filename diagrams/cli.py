@@ -1,4 +1,4 @@
-"""The ``modelfirst`` command line: list, run, analyze, bench."""
+"""The ``modelfirst`` command line: list, run, plan, analyze, bench."""
 
 from __future__ import annotations
 
@@ -51,13 +51,17 @@ def _parser():
     sub = parser.add_subparsers(dest="command", required=True)
     p_list = sub.add_parser("list", help="list the scenarios")
     p_list.add_argument("--json", action="store_true", help="one JSON array on stdout")
-    for name, text in (("run", "simulate a scenario"), ("analyze", "analyse a scenario's loop")):
+    for name, text in (
+        ("run", "simulate a scenario"),
+        ("plan", "run a planning scenario (JSON includes the path)"),
+        ("analyze", "analyse a scenario's loop"),
+    ):
         p = sub.add_parser(name, help=text)
         p.add_argument("name")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
         p.add_argument("--json", action="store_true", help="one JSON object on stdout")
         p.add_argument("--out", metavar="DIR", help="write report.html and result.json there")
-        if name == "run":
+        if name in ("run", "plan"):
             p.add_argument(
                 "--meshcat", action="store_true", help="serve Meshcat live (prints the URL)"
             )
@@ -88,8 +92,11 @@ def main(argv=None) -> int:
                 for row in table:
                     print(f"{row['name']:24s} {row['description']}")
             return 0
-        if args.command == "run":
-            payload, _ = run_command(args.name, args.set, meshcat=args.meshcat, out=args.out)
+        if args.command in ("run", "plan"):
+            kind = "plan" if args.command == "plan" else None
+            payload, _ = run_command(
+                args.name, args.set, meshcat=args.meshcat, out=args.out, kind=kind
+            )
             printer = _print_run
         elif args.command == "analyze":
             payload, _ = analyze_command(args.name, args.set, out=args.out)
@@ -106,7 +113,7 @@ def main(argv=None) -> int:
         printer(payload)
         if payload.get("report"):
             print(f"report: {payload['report']}")
-    if args.command == "run" and args.meshcat and sys.stdin.isatty():
+    if args.command in ("run", "plan") and args.meshcat and sys.stdin.isatty():
         input("Meshcat is serving; press Enter to exit. ")
     return 0
 

@@ -42,9 +42,13 @@ def _finish(payload, out, figures=None, replay=None):
     return to_jsonable(payload), report
 
 
-def run_command(name, pairs=(), *, meshcat=False, out=None):
-    """``modelfirst run``: simulate a scenario, optionally record Meshcat and report."""
+def run_command(name, pairs=(), *, meshcat=False, out=None, kind=None):
+    """``modelfirst run`` (and ``plan``, ``kind="plan"``): run a scenario, optionally
+    record Meshcat and write the report."""
     scenario = get_scenario(name)
+    if kind is not None and scenario.kind != kind:
+        valid = [s.name for s in scenarios().values() if s.kind == kind]
+        raise ValueError(f"scenario {name!r} is not a {kind} scenario; valid: {', '.join(valid)}")
     session = cli_session(meshcat=meshcat or out is not None)
     if meshcat:
         print(f"Meshcat: {session.meshcat.web_url()}", file=sys.stderr)

@@ -39,6 +39,7 @@ class Scenario:
     metrics: tuple[str, ...]
     duration: float | None = None
     loop: Callable[[SimpleNamespace], Any] | None = None
+    kind: str = "run"  # "plan": a planning scenario (also for `modelfirst plan`, reports a path)
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Defaults merged with ``overrides`` (strings are parsed by the default's type)."""
@@ -71,6 +72,7 @@ def register(
     metrics,
     duration: float | None = None,
     loop: Callable | None = None,
+    kind: str = "run",
     **parameters,
 ):
     """Decorator registering ``fn(p, session)`` as scenario ``name``.
@@ -86,7 +88,7 @@ def register(
         if duration is not None:
             params["duration"] = float(duration)
         _REGISTRY[name] = Scenario(
-            name, description, fn, MappingProxyType(params), tuple(metrics), duration, loop
+            name, description, fn, MappingProxyType(params), tuple(metrics), duration, loop, kind
         )
         return fn
 
