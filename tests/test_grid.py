@@ -1,6 +1,8 @@
 """Grid planning: A* against scipy's Dijkstra, inflation against brute force,
 replanning against fresh A*, smoothing free and feasible, errors."""
 
+import itertools
+
 import numpy as np
 import pytest
 from scipy.sparse.csgraph import dijkstra
@@ -108,9 +110,9 @@ def test_string_pulling_and_arcs_stay_free_and_feasible(rng):
             continue
         pulled = string_pull(grid, raw.points)
         assert len(pulled) <= len(raw.points)
-        assert all(segment_free(grid, a, b) for a, b in zip(pulled[:-1], pulled[1:], strict=True))
+        assert all(segment_free(grid, a, b) for a, b in itertools.pairwise(pulled))
         path = fillet(grid, pulled, 0.4)
-        samples, heading, curvature, s = path.sample(0.005)
+        samples, _, curvature, _ = path.sample(0.005)
         assert points_free(grid, samples)
         assert path.length <= raw.cost + 1e-9  # shortcuts and arcs only shorten
         np.testing.assert_allclose(samples[0], pulled[0])
