@@ -1,4 +1,4 @@
-"""Planning scenarios: the course's exercise 3 (20×20 grid) and a large map."""
+"""Planning scenarios: the course's exercise 3 (20×20 grid), a large map, the arm RRT."""
 
 from __future__ import annotations
 
@@ -6,11 +6,21 @@ import matplotlib.pyplot as plt
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from diagrams.registry import ScenarioResult, register
+from planners.collision import ArmChecker, Obstacles
 from planners.grid import OccupancyGrid, astar
+from planners.sampling import JointSpace, densify, path_length, plan
 from planners.smoothing import feasibility, fillet, points_free, string_pull, time_parameterize
-from systems.visualizers import MakeMobileBasePainter, paint_path, set_top_view
+from systems.plants import PlanarArm
+from systems.visualizers import (
+    MakeArmPainter,
+    MakeMobileBasePainter,
+    paint_obstacles,
+    paint_path,
+    set_top_view,
+)
 
 # The exercise's map: 2 m × 2 m, two walls and a block (x, y corners in metres).
 GRID20_WALLS = (
@@ -188,3 +198,114 @@ def large_map(obstacles: int, seed: int, start, goal, *, size=100.0, resolution=
     for point in (start, goal):
         clear &= np.hypot(circles[:, 0] - point[0], circles[:, 1] - point[1]) > circles[:, 2] + 3.0
     return OccupancyGrid.from_shapes((size, size), resolution=resolution, circles=circles[clear])
+
+
+# --- challenge ★ (1): RRT in the configuration space of the 2-link arm -------------
+
+ARM_OBSTACLES = ((1.2, 0.6, 0.2), (-0.6, 1.0, 0.25), (0.2, -1.2, 0.3))
+
+
+def arm_problem(p):
+    arm = PlanarArm(link_lengths=(p.link1, p.link2))
+    checker = ArmChecker(arm, Obstacles(circles=ARM_OBSTACLES), half_width=p.half_width)
+    return arm, checker
+
+
+@register(
+    "arm-rrt",
+    description=(
+        "Challenge ★ (1): a 2-link arm planned in its C-space SO(2)² (angles wrap) with "
+        "OMPL; exact motion validation, simplification, densified re-check; the C-space "
+        "with the tree and the path, 10 poses in the workspace, a Meshcat animation."
+    ),
+    metrics=("path_length_rad", "collision_checks", "colliding_states_in_densified_path"),
+    kind="plan",
+    planner="rrtconnect",
+    link1=1.0,
+    link2=0.8,
+    half_width=0.03,
+    start_q1=0.0,
+    start_q2=-0.5,
+    goal_q1=0.5,
+    goal_q2=1.5,
+    max_time=1.0,
+    seed=0,
+)
+def arm_rrt(p, session):
+    arm, checker = arm_problem(p)
+    result = plan(
+        JointSpace(2),
+        checker,
+        [p.start_q1, p.start_q2],
+        [p.goal_q1, p.goal_q2],
+        planner=p.planner,
+        max_time=p.max_time,
+        seed=p.seed,
+    )
+    metrics = {
+        "success": result.success,
+        "path_length_rad": result.length,
+        "raw_path_length_rad": path_length(JointSpace(2), result.raw_path)
+        if result.success
+        else np.inf,
+        "collision_checks": result.collision_checks,
+        "colliding_states_in_densified_path": result.colliding_states_in_densified_path,
+        "planning_time_ms": result.planning_time_s * 1e3,
+        "tree_vertices": len(result.tree[0]),
+    }
+    if not result.success:
+        metrics["reason"] = result.reason
+        return ScenarioResult(metrics, {}, {"path": []})
+    dense = densify(JointSpace(2), result.path, 0.01)
+    figures = {
+        "C-space: obstacles, tree and path": _cspace_figure(checker, result),
+        "Workspace: 10 poses along the path": _poses_figure(arm, dense),
+    }
+    if session.meshcat is not None:
+        unwrapped = np.unwrap(dense, axis=0)
+        times = np.linspace(0.0, 4.0, len(unwrapped))
+        trajectory = PiecewisePolynomial.FirstOrderHold(times, unwrapped.T)
+        builder = DiagramBuilder()
+        source = builder.AddSystem(TrajectorySource(trajectory))
+        painter = builder.AddSystem(MakeArmPainter(session.meshcat, arm))
+        builder.Connect(source.get_output_port(), painter.get_input_port())
+        paint_obstacles(session.meshcat, ARM_OBSTACLES)
+        reach = sum(arm.link_lengths) + 0.2
+        set_top_view(session.meshcat, -reach, reach, -reach, reach)
+        diagram = builder.Build()
+        session.simulate(diagram, diagram.CreateDefaultContext(), 4.0, label="replay", steps=10)
+    return ScenarioResult(metrics, figures, {"path": result.path.tolist()})
+
+
+def _cspace_figure(checker, result):
+    image = checker.cspace_image(181)
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    ax.imshow(image, origin="lower", extent=(-np.pi, np.pi, -np.pi, np.pi), cmap="Greys", alpha=0.6)
+    vertices, edges = result.tree
+    for i, j in edges:
+        a, b = vertices[i], vertices[j]
+        if np.abs(b - a).max() < np.pi:  # skip edges drawn across the wrap
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="tab:blue", lw=0.5, alpha=0.6)
+    dense = densify(JointSpace(2), result.path, 0.01)
+    jumps = np.flatnonzero(np.abs(np.diff(dense, axis=0)).max(axis=1) > np.pi) + 1
+    for piece in np.split(dense, jumps):
+        ax.plot(piece[:, 0], piece[:, 1], color="tab:red", lw=2)
+    ax.plot(*result.path[0], "go", ms=8, label="start")
+    ax.plot(*result.path[-1], "r*", ms=12, label="goal")
+    ax.set(xlabel="q1 [rad]", ylabel="q2 [rad]", title=f"{result.planner}: tree and path")
+    ax.legend(loc="upper right")
+    return fig
+
+
+def _poses_figure(arm, dense):
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    for cx, cy, r in ARM_OBSTACLES:
+        ax.add_patch(plt.Circle((cx, cy), r, color="0.5"))
+    for k, q in enumerate(dense[np.linspace(0, len(dense) - 1, 10).astype(int)]):
+        pts = arm.joint_positions(q)
+        ax.plot(pts[:, 0], pts[:, 1], "-o", color=plt.cm.viridis(k / 9), ms=3)
+    reach = sum(arm.link_lengths) + 0.1
+    ax.set(xlim=(-reach, reach), ylim=(-reach, reach), xlabel="x [m]", ylabel="y [m]")
+    ax.set_aspect("equal")
+    ax.grid(True)
+    return fig
