@@ -194,10 +194,86 @@ def _random_cells(size: int, density: float, *, seed: int):
     return OccupancyGrid(occupied, 0.1)
 
 
+MOBILE_OBSTACLES = dict(
+    circles=[(5.0, 5.0, 2.0), (2.0, 7.5, 1.0), (8.0, 8.0, 0.8)],
+    polygons=[
+        [(6.0, 1.0), (8.5, 1.0), (8.5, 3.5)],
+        [(1.0, 2.5), (3.5, 2.5), (3.5, 3.0), (1.0, 3.0)],
+    ],
+)
+
+
+def _sampling_rows(session, runs: int, budget: float) -> list[dict]:
+    """OMPL-Benchmark-style table: every planner on arm-rrt and a mobile-base map."""
+    from types import SimpleNamespace
+
+    from diagrams.registry import get_scenario
+    from diagrams.scenarios.planning import arm_problem
+    from planners.collision import DiscChecker, Obstacles
+    from planners.sampling import PLANNERS, BoxSpace, JointSpace, plan
+
+    arm_p = SimpleNamespace(**get_scenario("arm-rrt").resolve({}))
+    _, arm_checker = arm_problem(arm_p)
+    problems = [
+        (
+            "arm-rrt (SO(2)²)",
+            JointSpace(2),
+            arm_checker,
+            [arm_p.start_q1, arm_p.start_q2],
+            [arm_p.goal_q1, arm_p.goal_q2],
+        ),
+        (
+            "mobile base (R², disc r = 0.2 m)",
+            BoxSpace((0.0, 0.0), (10.0, 10.0)),
+            DiscChecker(0.2, Obstacles(**MOBILE_OBSTACLES)),
+            [1.0, 1.0],
+            [9.0, 9.0],
+        ),
+    ]
+    jobs = [
+        (pr, name)
+        for pr in problems
+        for name in PLANNERS
+        if not (name == "informedrrtstar" and isinstance(pr[1], JointSpace))
+    ]
+    rows = []
+    for k, ((label, space, checker, start, goal), name) in enumerate(jobs):
+        results = [
+            plan(space, checker, start, goal, planner=name, max_time=budget, seed=run)
+            for run in range(runs)
+        ]
+        solved = [r for r in results if r.success]
+        times = [r.planning_time_s * 1e3 for r in solved]
+        rows.append(
+            {
+                "case": f"{label}: {name}",
+                "success_rate": len(solved) / runs,
+                "time_median_ms": float(np.median(times)) if times else None,
+                "time_min_ms": float(np.min(times)) if times else None,
+                "collision_checks_median": float(np.median([r.collision_checks for r in solved]))
+                if solved
+                else None,
+                "path_length_median": float(np.median([r.length for r in solved]))
+                if solved
+                else None,
+                "colliding_states_max": max(
+                    (r.colliding_states_in_densified_path for r in solved), default=0
+                ),
+                "runs": runs,
+                "note": "time = whole budget (asymptotically optimal)"
+                if name in ("rrtstar", "informedrrtstar", "prmstar")
+                else "time to first solution",
+            }
+        )
+        session.progress((k + 1) / len(jobs), "bench planners (sampling)")
+    return rows
+
+
 @benchmark("planners")
 def bench_planners(session: Session) -> dict:
-    """Grid A* on grid-20 and on the 1000×1000 grid-large map, against scipy's
-    Dijkstra (graph build timed apart) and a pure-Python heapq A*, same run."""
+    """Grid A* on grid-20, grid-large and a random-cell map against scipy's Dijkstra
+    (graph build timed apart) and a pure-Python heapq A*; then OMPL planners on
+    arm-rrt and a mobile-base map (success rate, time, checks, length), same run."""
     from scipy.sparse.csgraph import dijkstra
 
     from diagrams.scenarios.planning import GRID20_BLOCKS, GRID20_WALLS, large_map
@@ -263,5 +339,6 @@ def bench_planners(session: Session) -> dict:
                 "speedup_vs_heapq": t_heapq / t_ours,
             }
         )
-        session.progress((k + 1) / len(cases), "bench planners")
+        session.progress((k + 1) / len(cases), "bench planners (grid)")
+    rows += _sampling_rows(session, runs=20, budget=0.1)
     return {"benchmark": "planners", "rows": rows}
