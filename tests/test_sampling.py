@@ -26,7 +26,7 @@ def brute_force_arm_collides(q, half_width):
     samples = np.vstack(
         [
             a + np.linspace(0, 1, 400)[:, None] * (b - a)
-            for a, b in zip(points[:-1], points[1:], strict=True)
+            for a, b in itertools.pairwise(points)
         ]
     )
     for cx, cy, r in OBSTACLES.circles:
