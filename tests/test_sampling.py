@@ -1,6 +1,7 @@
 """Collision checks against brute force, exact motion validation, OMPL planners:
 collision-free densified paths, wrap-around, reproducibility, errors."""
 
+import itertools
 import json
 import subprocess
 import sys
