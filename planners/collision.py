@@ -347,6 +347,11 @@ class DiscChecker(_Checker):
     def _batch(self, q):
         return _disc_collides_batch(q[:, :2], self.radius + self.margin, *self._packed)
 
+    def clearance(self, q) -> float:
+        """Distance [m] from the disc (grown by the margin) to the nearest obstacle."""
+        x, y = np.asarray(q, float)[:2]
+        return float(capsule_clearance(x, y, x, y, self.radius + self.margin, *self._packed))
+
     def motion_free(self, a, b) -> bool:
         """Exact: the disc swept along a straight line is a capsule."""
         self.checks += 1

@@ -47,8 +47,26 @@ ROADMAP_PLANNERS = ("prm", "prmstar")
 _SEED = {"value": None}
 
 
+class _StraightMotions:
+    """Spaces whose local motion is the straight line (with angle wrap where periodic)."""
+
+    def distance(self, a, b) -> float:
+        return float(np.linalg.norm(self.difference(a, b)))
+
+    def interpolate(self, a, b, ts) -> np.ndarray:
+        a = np.asarray(a, float)
+        points = a + np.asarray(ts, float)[:, None] * self.difference(a, b)
+        return wrap_angles(points) if isinstance(self, JointSpace) else points
+
+    def steps(self, a, b, step: float) -> int:
+        return max(1, int(np.ceil(np.abs(self.difference(a, b)).max() / step)))
+
+    def motion_free(self, checker, a, b) -> bool:
+        return checker.motion_free(a, b)
+
+
 @dataclass(frozen=True)
-class JointSpace:
+class JointSpace(_StraightMotions):
     """SO(2)^n: n revolute joints, each angle in (−π, π] with wrap-around."""
 
     dimension: int
@@ -71,7 +89,7 @@ class JointSpace:
 
 
 @dataclass(frozen=True)
-class BoxSpace:
+class BoxSpace(_StraightMotions):
     """R^n with bounds ``low``, ``high``."""
 
     low: tuple
@@ -102,7 +120,7 @@ class BoxSpace:
 
 
 @dataclass(frozen=True)
-class SE2Space:
+class SE2Space(_StraightMotions):
     """SE(2): (x, y) in the box ``low``–``high`` and a heading θ."""
 
     low: tuple
@@ -140,7 +158,7 @@ class _ExactMotionValidator(ob.MotionValidator):
         self._space, self._checker = space, checker
 
     def checkMotion(self, s1, s2, *last_valid):
-        return self._checker.motion_free(self._space.read(s1), self._space.read(s2))
+        return self._space.motion_free(self._checker, self._space.read(s1), self._space.read(s2))
 
 
 @dataclass
@@ -158,7 +176,7 @@ class SamplingResult:
 
 
 def path_length(space, path) -> float:
-    return float(sum(np.linalg.norm(space.difference(a, b)) for a, b in itertools.pairwise(path)))
+    return float(sum(space.distance(a, b) for a, b in itertools.pairwise(path)))
 
 
 def shortcut(space, checker, path, *, rounds: int, rng) -> np.ndarray:
@@ -170,7 +188,7 @@ def shortcut(space, checker, path, *, rounds: int, rng) -> np.ndarray:
         i, j = sorted(rng.choice(len(path), 2, replace=False))
         if j - i < 2:
             continue
-        if checker.motion_free(path[i], path[j]):
+        if space.motion_free(checker, path[i], path[j]):
             path = np.vstack([path[: i + 1], path[j:]])
     return path
 
@@ -200,6 +218,14 @@ def plan(
     for name, q in (("start", start), ("goal", goal)):
         if q.shape != (space.dimension,):
             raise ValueError(f"{name} must have shape ({space.dimension},); found {q.shape}")
+        low = getattr(space, "low", None)
+        if low is not None and not (
+            np.all(q[: len(low)] >= low) and np.all(q[: len(low)] <= space.high)
+        ):
+            raise ValueError(
+                f"{name} {np.round(q, 4).tolist()} is outside the space; expected "
+                f"{list(low)} <= q <= {list(space.high)}"
+            )
         if checker.collides(q):
             raise ValueError(f"{name} {np.round(q, 4).tolist()} is in collision")
     if _SEED["value"] is None:
@@ -221,7 +247,7 @@ def plan(
     if planner_range is not None and hasattr(algorithm, "setRange"):
         algorithm.setRange(planner_range)
     setup.setPlanner(algorithm)
-    checker.motion_free(start, start)  # compile the checker's kernels before the clock starts
+    space.motion_free(checker, start, start)  # compile the checker's kernels before the clock
     checks_before = checker.checks
     deadline = time.perf_counter() + max_time
 
@@ -272,17 +298,13 @@ def plan(
 
 
 def densify(space, path, step: float) -> np.ndarray:
-    """Waypoints every ``step`` (max component) along the straight motions of ``path``."""
+    """Waypoints at most ``step`` apart along the local motions of ``path``."""
     pieces = []
     for a, b in itertools.pairwise(path):
-        delta = space.difference(a, b)
-        count = max(2, int(np.ceil(np.abs(delta).max() / step)) + 1)
-        pieces.append(a + np.linspace(0.0, 1.0, count)[:-1, None] * delta)
-    pieces.append(path[-1:])
-    dense = np.vstack(pieces)
-    if isinstance(space, JointSpace):
-        dense = wrap_angles(dense)
-    return dense
+        ts = np.linspace(0.0, 1.0, space.steps(a, b, step) + 1)[:-1]
+        pieces.append(space.interpolate(a, b, ts))
+    pieces.append(np.asarray(path[-1:], float))
+    return np.vstack(pieces)
 
 
 def _densified_collisions(space, checker, path, step) -> int:

@@ -186,4 +186,5 @@ def test_plan_grid_20_course_exercise(capsys):
     np.testing.assert_allclose(path[0], [0.25, 0.25])
     np.testing.assert_allclose(path[-1], [1.75, 1.75], atol=1e-9)
     assert main(["plan", "motor-p"]) == 2
-    assert "not a plan scenario; valid: arm-rrt, grid-20, grid-large" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "is not a plan scenario; valid: arm-rrt," in err and "grid-20, grid-large" in err

@@ -25,10 +25,7 @@ def brute_force_arm_collides(q, half_width):
     """Dense points on each link against every obstacle (an independent oracle)."""
     points = ARM.joint_positions(q)
     samples = np.vstack(
-        [
-            a + np.linspace(0, 1, 400)[:, None] * (b - a)
-            for a, b in itertools.pairwise(points)
-        ]
+        [a + np.linspace(0, 1, 400)[:, None] * (b - a) for a, b in itertools.pairwise(points)]
     )
     for cx, cy, r in OBSTACLES.circles:
         if (np.hypot(samples[:, 0] - cx, samples[:, 1] - cy) < r + half_width).any():
@@ -145,6 +142,8 @@ def test_impossible_query_is_a_result_and_bad_endpoints_are_errors():
         plan(BoxSpace((0, 0), (10, 10)), DiscChecker(0.1, OBSTACLES), [1.2, 0.6], [9.0, 9.0])
     with pytest.raises(ValueError, match="unknown planner 'rrtx'; valid: rrt, rrtconnect"):
         plan(BoxSpace((0, 0), (10, 10)), checker, [1.0, 1.0], [9.0, 9.0], planner="rrtx")
+    with pytest.raises(ValueError, match=r"goal \[11.0, 9.0\] is outside the space"):
+        plan(BoxSpace((0, 0), (10, 10)), checker, [1.0, 1.0], [11.0, 9.0])
     with pytest.raises(ValueError, match=r"goal must have shape \(2,\)"):
         plan(BoxSpace((0, 0), (10, 10)), checker, [1.0, 1.0], [9.0, 9.0, 0.0])
 

@@ -9,11 +9,12 @@ from pydrake.systems.primitives import MatrixGain, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from diagrams.registry import ScenarioResult, register
-from planners.collision import ArmChecker, Obstacles
+from planners.collision import ArmChecker, DiscChecker, Obstacles
+from planners.curves import CarSpace, ackermann_limits, curve_length, plan_kinodynamic, replay
 from planners.grid import OccupancyGrid, astar
 from planners.sampling import JointSpace, densify, path_length, plan
 from planners.smoothing import feasibility, fillet, points_free, string_pull, time_parameterize
-from systems.plants import PlanarArm
+from systems.plants import Ackermann, PlanarArm
 from systems.visualizers import (
     MakeArmPainter,
     MakeMobileBasePainter,
@@ -309,3 +310,194 @@ def _poses_figure(arm, dense):
     ax.set_aspect("equal")
     ax.grid(True)
     return fig
+
+
+# --- challenge ★ (2, 3): the car — Dubins, Reeds–Shepp, kinodynamic ---------------
+
+CAR_OBSTACLES = dict(
+    circles=[(5.0, 5.0, 1.5), (2.0, 7.0, 1.0)],
+    polygons=[[(6.0, 1.0), (8.5, 1.0), (8.5, 3.5)]],
+)
+CAR_PARAMETERS = dict(
+    wheelbase=0.3,
+    steering_max_deg=30.0,
+    car_radius=0.2,
+    start_x=1.0,
+    start_y=1.0,
+    start_theta=0.0,
+    goal_x=9.0,
+    goal_y=9.0,
+    goal_theta=np.pi / 2,
+    max_time=1.0,
+    seed=0,
+)
+
+
+def _car(p):
+    car = Ackermann(wheelbase=p.wheelbase, steering_max=np.deg2rad(p.steering_max_deg))
+    checker = DiscChecker(p.car_radius, Obstacles(**CAR_OBSTACLES))
+    start = np.array([p.start_x, p.start_y, p.start_theta])
+    goal = np.array([p.goal_x, p.goal_y, p.goal_theta])
+    return car, checker, start, goal
+
+
+def _car_figure(title, poses, extra=None):
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    for cx, cy, r in CAR_OBSTACLES["circles"]:
+        ax.add_patch(plt.Circle((cx, cy), r, color="0.5"))
+    for polygon in CAR_OBSTACLES["polygons"]:
+        ax.add_patch(plt.Polygon(polygon, color="0.5"))
+    ax.plot(poses[:, 0], poses[:, 1], "-", lw=2, label="path")
+    if extra is not None:
+        ax.plot(extra[:, 0], extra[:, 1], "--", label="Drake replay")
+    arrows = poses[np.linspace(0, len(poses) - 1, 12).astype(int)]
+    ax.quiver(arrows[:, 0], arrows[:, 1], np.cos(arrows[:, 2]), np.sin(arrows[:, 2]), width=0.004)
+    ax.set(xlim=(0, 10), ylim=(0, 10), xlabel="x [m]", ylabel="y [m]", title=title)
+    ax.set_aspect("equal")
+    ax.legend(loc="lower right")
+    return fig
+
+
+def _car_curve(p, session, reverse):
+    car, checker, start, goal = _car(p)
+    space = CarSpace((0.0, 0.0), (10.0, 10.0), radius=car.min_turning_radius, reverse=reverse)
+    # RRT* needs symmetric distances: Reeds–Shepp has them, Dubins does not (plain RRT).
+    result = plan(
+        space,
+        checker,
+        start,
+        goal,
+        planner="rrtstar" if reverse else "rrt",
+        max_time=p.max_time,
+        seed=p.seed,
+    )
+    metrics = {
+        "success": result.success,
+        "path_length_m": result.length,
+        "free_space_length_m": curve_length(
+            start, goal, radius=car.min_turning_radius, reverse=reverse
+        ),
+        "min_turning_radius_m": car.min_turning_radius,
+        "collision_checks": result.collision_checks,
+        "colliding_states_in_densified_path": result.colliding_states_in_densified_path,
+    }
+    if not result.success:
+        metrics["reason"] = result.reason
+        return ScenarioResult(metrics, {}, {"path": []})
+    dense = densify(space, result.path, 0.02)
+    motion = np.diff(dense[:, :2], axis=0)
+    forward = np.einsum(
+        "ij,ij->i", motion, np.column_stack([np.cos(dense[:-1, 2]), np.sin(dense[:-1, 2])])
+    )
+    metrics["reverse_fraction"] = float(np.mean(forward < 0))
+    name = "Reeds–Shepp" if reverse else "Dubins"
+    return ScenarioResult(
+        metrics,
+        {f"{name} path": _car_figure(f"{name}, R = {car.min_turning_radius:.3f} m", dense)},
+        {"path": dense[::5].tolist()},
+    )
+
+
+@register(
+    "car-dubins",
+    description=(
+        "Challenge ★ (2): the Ackermann car (L = 0.3 m, φ_max = 30°) planned with Dubins "
+        "curves (forward only) around obstacles."
+    ),
+    metrics=("path_length_m", "free_space_length_m", "colliding_states_in_densified_path"),
+    kind="plan",
+    **CAR_PARAMETERS,
+)
+def car_dubins(p, session):
+    return _car_curve(p, session, reverse=False)
+
+
+@register(
+    "car-reeds-shepp",
+    description="Challenge ★ (2): the same car allowed to reverse: Reeds–Shepp curves, RRT*.",
+    metrics=(
+        "path_length_m",
+        "free_space_length_m",
+        "colliding_states_in_densified_path",
+        "reverse_fraction",
+    ),
+    kind="plan",
+    **CAR_PARAMETERS,
+)
+def car_reeds_shepp(p, session):
+    return _car_curve(p, session, reverse=True)
+
+
+@register(
+    "car-kinodynamic",
+    description=(
+        "Kinodynamic RRT for the Ackermann car: OMPL control planning with our plant's "
+        "dynamics as the propagator and (v, φ) limits as the control space; the controls "
+        "are re-simulated on the Drake plant and checked."
+    ),
+    metrics=(
+        "success",
+        "replay_error_m",
+        "max_abs_steering_rad",
+        "colliding_states_in_replay",
+        "goal_error_m",
+    ),
+    kind="plan",
+    v_max=1.0,
+    goal_tolerance=0.3,
+    **(CAR_PARAMETERS | {"max_time": 30.0, "goal_x": 8.5, "goal_y": 5.0, "goal_theta": np.pi / 2}),
+)
+def car_kinodynamic(p, session):
+    car, checker, start, goal = _car(p)
+    low, high = ackermann_limits(car, p.v_max, reverse=False)
+    result = plan_kinodynamic(
+        car,
+        checker,
+        start,
+        goal,
+        control_low=low,
+        control_high=high,
+        goal_tolerance=p.goal_tolerance,
+        max_time=p.max_time,
+    )
+    if not result.success:
+        return ScenarioResult(
+            {
+                "success": False,
+                "replay_error_m": np.inf,
+                "max_abs_steering_rad": np.nan,
+                "colliding_states_in_replay": -1,
+                "goal_error_m": np.inf,
+                "reason": result.reason,
+            },
+            {},
+            {"path": []},
+        )
+    t, replayed = replay(car, result, start, session=session)
+    breaks = np.concatenate([[0.0], np.cumsum(result.durations)])
+    at_breaks = np.array([np.interp(breaks, t, replayed[:, i]) for i in range(2)]).T
+    metrics = {
+        "success": True,
+        "replay_error_m": float(np.linalg.norm(at_breaks - result.states[:, :2], axis=1).max()),
+        "max_abs_steering_rad": float(np.abs(result.controls[:, 1]).max()),
+        "steering_limit_rad": car.steering_max,
+        "max_speed_m_s": float(np.abs(result.controls[:, 0]).max()),
+        "colliding_states_in_replay": int(np.count_nonzero(checker.collides(replayed))),
+        "goal_error_m": float(np.linalg.norm(replayed[-1, :2] - goal[:2])),
+        "duration_s": float(breaks[-1]),
+        "controls": len(result.controls),
+        "planning_time_s": result.planning_time_s,
+    }
+    return ScenarioResult(
+        metrics,
+        {
+            "Kinodynamic plan and Drake replay": _car_figure(
+                "Kinodynamic RRT", result.states, replayed
+            )
+        },
+        {
+            "path": result.states.tolist(),
+            "controls": result.controls.tolist(),
+            "durations": result.durations.tolist(),
+        },
+    )
