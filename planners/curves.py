@@ -20,7 +20,7 @@ import numpy as np
 from ompl import base as ob
 from ompl import control as oc
 
-from planners.sampling import SE2Space
+from planners.sampling import SE2Space, seed_once
 from systems.estimators.kalman import rk4_step
 from systems.plants import Ackermann, PlantModel
 
@@ -130,6 +130,7 @@ def plan_kinodynamic(
     max_steps: int = 20,
     planner: str = "rrt",
     max_time: float = 5.0,
+    seed: int = 0,
 ) -> KinodynamicResult:
     """Plan controls of a planar vehicle (state x, y, θ) with its own dynamics.
 
@@ -142,6 +143,7 @@ def plan_kinodynamic(
     """
     if planner not in KINODYNAMIC_PLANNERS:
         raise ValueError(f"unknown planner {planner!r}; valid: {', '.join(KINODYNAMIC_PLANNERS)}")
+    seed_once(seed)  # before any OMPL object draws its own seed
     se2 = SE2Space(tuple(low), tuple(high))
     for name, q in (("start", start), ("goal", goal)):
         if checker.collides(np.asarray(q, float)):

@@ -175,6 +175,13 @@ class SamplingResult:
     reason: str = ""
 
 
+def seed_once(seed: int) -> None:
+    """Seed OMPL's global RNG on first use in this process (it cannot be seeded twice)."""
+    if _SEED["value"] is None:
+        ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects 0
+        _SEED["value"] = seed
+
+
 def path_length(space, path) -> float:
     return float(sum(space.distance(a, b) for a, b in itertools.pairwise(path)))
 
@@ -228,9 +235,7 @@ def plan(
             )
         if checker.collides(q):
             raise ValueError(f"{name} {np.round(q, 4).tolist()} is in collision")
-    if _SEED["value"] is None:
-        ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects 0
-        _SEED["value"] = seed
+    seed_once(seed)
     rng = np.random.default_rng(seed)
     ompl_space = space.make()
     si = ob.SpaceInformation(ompl_space)

@@ -96,3 +96,28 @@ def test_car_scenarios_report_their_metrics(capsys):
     assert m["min_turning_radius_m"] == pytest.approx(R)
     assert m["path_length_m"] >= m["free_space_length_m"]
     assert m["reverse_fraction"] == 0.0  # Dubins never reverses
+
+
+def test_kinodynamic_unicycle_uses_its_own_limits(session):
+    from systems.plants import Unicycle
+
+    robot = Unicycle()
+    checker = DiscChecker(0.15, Obstacles(circles=[(2.5, 2.5, 0.7)]))
+    low, high = np.array([0.0, -1.5]), np.array([0.5, 1.5])  # v [m/s], ω [rad/s]
+    result = plan_kinodynamic(
+        robot,
+        checker,
+        [1.0, 1.0, 0.0],
+        [4.0, 4.0, 0.0],
+        control_low=low,
+        control_high=high,
+        goal_tolerance=0.5,
+        max_time=20.0,
+        low=(0.0, 0.0),
+        high=(5.0, 5.0),
+    )
+    assert result.success
+    _, poses = replay(robot, result, [1.0, 1.0, 0.0], session=session)
+    assert not checker.collides(poses).any()
+    speed = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) * 256  # 1/256 s log
+    assert speed.max() <= 0.5 * (1 + 1e-3)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, TrajectorySource
+from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from diagrams.registry import ScenarioResult, register
@@ -111,26 +111,27 @@ def _map_figure(grid, inflated, raw, pulled, smooth):
     return fig
 
 
+def replay_poses(session, trajectory, bounds, *, path_xy=None, radius=0.15, obstacles=None):
+    """Meshcat replay of a mobile base following a (x, y, θ) trajectory, top view."""
+    set_top_view(session.meshcat, *bounds)
+    if path_xy is not None:
+        paint_path(session.meshcat, path_xy)
+    if obstacles is not None:
+        paint_obstacles(session.meshcat, obstacles)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(TrajectorySource(trajectory))
+    painter = builder.AddSystem(MakeMobileBasePainter(session.meshcat, radius=radius))
+    builder.Connect(source.get_output_port(), painter.get_input_port())
+    diagram = builder.Build()
+    duration = trajectory.end_time() - trajectory.start_time()
+    session.simulate(diagram, diagram.CreateDefaultContext(), duration, label="replay", steps=10)
+
+
 def _replay(session, grid, samples, timed):
     rows, cols = grid.shape
-    set_top_view(
-        session.meshcat,
-        grid.origin[0],
-        grid.origin[0] + cols * grid.resolution,
-        grid.origin[1],
-        grid.origin[1] + rows * grid.resolution,
-    )
-    paint_path(session.meshcat, samples)
-    builder = DiagramBuilder()
-    source = builder.AddSystem(TrajectorySource(timed.trajectory))
-    painter = builder.AddSystem(MakeMobileBasePainter(session.meshcat, radius=0.15))
-    pose = builder.AddSystem(MatrixGain(np.eye(3)))
-    builder.Connect(source.get_output_port(), pose.get_input_port())
-    builder.Connect(pose.get_output_port(), painter.get_input_port())
-    diagram = builder.Build()
-    session.simulate(
-        diagram, diagram.CreateDefaultContext(), timed.duration, label="replay", steps=10
-    )
+    x0, y0 = grid.origin
+    bounds = (x0, x0 + cols * grid.resolution, y0, y0 + rows * grid.resolution)
+    replay_poses(session, timed.trajectory, bounds, path_xy=samples)
 
 
 PLAN_PARAMETERS = dict(
@@ -391,6 +392,19 @@ def _car_curve(p, session, reverse):
     )
     metrics["reverse_fraction"] = float(np.mean(forward < 0))
     name = "Reeds–Shepp" if reverse else "Dubins"
+    if session.meshcat is not None:
+        times = np.linspace(0.0, result.length / 0.5, len(dense))  # 0.5 m/s along the curve
+        trajectory = PiecewisePolynomial.FirstOrderHold(
+            times, np.column_stack([dense[:, :2], np.unwrap(dense[:, 2])]).T
+        )
+        replay_poses(
+            session,
+            trajectory,
+            (0, 10, 0, 10),
+            path_xy=dense[:, :2],
+            radius=p.car_radius,
+            obstacles=CAR_OBSTACLES["circles"],
+        )
     return ScenarioResult(
         metrics,
         {f"{name} path": _car_figure(f"{name}, R = {car.min_turning_radius:.3f} m", dense)},
@@ -459,6 +473,7 @@ def car_kinodynamic(p, session):
         control_high=high,
         goal_tolerance=p.goal_tolerance,
         max_time=p.max_time,
+        seed=p.seed,
     )
     if not result.success:
         return ScenarioResult(
@@ -474,6 +489,16 @@ def car_kinodynamic(p, session):
             {"path": []},
         )
     t, replayed = replay(car, result, start, session=session)
+    if session.meshcat is not None:
+        trajectory = PiecewisePolynomial.FirstOrderHold(t, replayed.T)
+        replay_poses(
+            session,
+            trajectory,
+            (0, 10, 0, 10),
+            path_xy=replayed[:, :2],
+            radius=p.car_radius,
+            obstacles=CAR_OBSTACLES["circles"],
+        )
     breaks = np.concatenate([[0.0], np.cumsum(result.durations)])
     at_breaks = np.array([np.interp(breaks, t, replayed[:, i]) for i in range(2)]).T
     metrics = {
