@@ -342,3 +342,83 @@ def bench_planners(session: Session) -> dict:
         session.progress((k + 1) / len(cases), "bench planners (grid)")
     rows += _sampling_rows(session, runs=20, budget=0.1)
     return {"benchmark": "planners", "rows": rows}
+
+
+def _rebuild_and_solve(mpc, x0, u_prev):
+    """The baseline: a fresh MathematicalProgram each step, solved by Drake's default."""
+    from pydrake.solvers import MathematicalProgram, Solve
+
+    q, lo, hi = mpc.qp(x0, u_prev=u_prev)
+    prog = MathematicalProgram()
+    z = prog.NewContinuousVariables(mpc.P.shape[0], "z")
+    prog.AddQuadraticCost(mpc.P, q, z, is_convex=True)
+    finite = np.isfinite(lo) | np.isfinite(hi)
+    prog.AddLinearConstraint(mpc.Aqp[finite], lo[finite], hi[finite], z)
+    return Solve(prog).GetSolution(z)
+
+
+@benchmark("mpc")
+def bench_mpc(session: Session) -> dict:
+    """Cart-pole MPC (|u| ≤ 10 N, |x| ≤ 1 m soft, dt = 1/64 s) along a closed-loop run:
+    per-step solve time of the persistent OSQP workspace vs rebuilding the Drake program,
+    and |u − u_exact| against Clarabel on the same QP, at N = 10, 30, 100."""
+    from analysis.linear import discretize, linearize
+    from systems.controllers.mpc import MpcConfig, MpcQp
+    from systems.plants import CartPole, Plant
+
+    model = CartPole()
+    eq = model.upright()
+    lin = linearize(Plant(model), eq.x, eq.u)
+    Ad, Bd = discretize(lin.A(), lin.B(), 1 / 64)
+    rows = []
+    horizons = (10, 30, 100)
+    for k, N in enumerate(horizons):
+        config = MpcConfig(
+            horizon=N,
+            Q=np.diag([10.0, 10.0, 1.0, 1.0]),
+            R=[[0.1]],
+            u_min=-10,
+            u_max=10,
+            x_min=[-1, -np.inf, -np.inf, -np.inf],
+            x_max=[1, np.inf, np.inf, np.inf],
+            time_limit=0.02,
+        )
+        mpc = MpcQp(Ad, Bd, config)
+        x, u_prev, warm = np.array([0.6, 0.3, 1.5, 0.0]), None, None
+        ours, rebuild, errors, statuses = [], [], [], []
+        for _ in range(150):
+            z, status, _, seconds = mpc.solve(x, u_prev=u_prev, warm=warm)
+            exact = mpc.solve_exact(x, u_prev=u_prev)
+            start = time.perf_counter()
+            _rebuild_and_solve(mpc, x, u_prev)
+            rebuild.append(time.perf_counter() - start)
+            ours.append(seconds)
+            statuses.append(status)
+            u = mpc.inputs(z[0])[:1] if status in ("solved", "inaccurate") else -mpc.K @ x
+            if status == "solved":
+                errors.append(abs(u[0] - exact[0]))
+            warm = (
+                (np.concatenate([z[0][1:N], z[0][N - 1 : N], z[0][N:]]), z[1])
+                if z is not None
+                else None
+            )
+            x = Ad @ x + Bd @ np.clip(u, -10, 10)
+            u_prev = np.clip(u, -10, 10)
+        ours_ms, rebuild_ms = np.array(ours) * 1e3, np.array(rebuild) * 1e3
+        rows.append(
+            {
+                "case": f"cart-pole MPC, N = {N}",
+                "ours": "persistent OSQP workspace, warm-started",
+                "median_ms": float(np.median(ours_ms)),
+                "p99_ms": float(np.percentile(ours_ms, 99)),
+                "max_ms": float(ours_ms.max()),
+                "over_20ms_fraction": float(np.mean(ours_ms > 20)),
+                "stalled_steps": int(sum(s != "solved" for s in statuses)),
+                "max_abs_u_error_vs_exact": float(max(errors)) if errors else None,
+                "baseline": "rebuild MathematicalProgram + Solve each step",
+                "baseline_median_ms": float(np.median(rebuild_ms)),
+                "speedup": float(np.median(rebuild_ms) / np.median(ours_ms)),
+            }
+        )
+        session.progress((k + 1) / len(horizons), "bench mpc")
+    return {"benchmark": "mpc", "rows": rows}

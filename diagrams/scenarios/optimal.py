@@ -1,4 +1,4 @@
-"""Challenge ★★★ of the course: bang-bang minimum time and energy swing-up + LQR."""
+"""Challenge ★★★ of the course: bang-bang minimum time, energy swing-up + LQR, MPC."""
 
 from __future__ import annotations
 
@@ -6,11 +6,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from analysis.design import lqr
-from analysis.linear import linearize
+from analysis.linear import discretize, linearize
 from diagrams.builders import feedback, simulate_plant
 from diagrams.registry import ScenarioResult, register
 from systems.controllers import StateFeedback
 from systems.controllers.bang_bang import BangBang
+from systems.controllers.mpc import LinearMpc, MpcConfig, MpcStatus
 from systems.controllers.swing_up import EnergySwingUp, SwingUpMode
 from systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant
 from systems.visualizers import MakeCartPolePainter, MakePendulumPainter
@@ -155,4 +156,115 @@ def cartpole_swingup(p, session):
     model = CartPole()
     return _swing_up(
         model, p, session, [0.0, p.theta0, 0.0, 0.0], lambda m: MakeCartPolePainter(m, model)
+    )
+
+
+# --- model predictive control on the nonlinear plants --------------------------------
+
+
+def _mpc_run(model, p, session, x0, painter):
+    eq = model.upright()
+    linear = linearize(Plant(model), eq.x, eq.u)
+    Ad, Bd = discretize(linear.A(), linear.B(), p.period)
+    n = model.num_states
+    bounds = np.full(n, np.inf)
+    if p.x_max < np.inf:
+        bounds[0] = p.x_max  # cart position (cart-pole) or angle offset (pendulum) bound
+    config = MpcConfig(
+        horizon=p.horizon,
+        Q=np.diag(p.q),
+        R=[[p.r]],
+        u_min=-p.u_max,
+        u_max=p.u_max,
+        x_min=-bounds if p.x_max < np.inf else None,
+        x_max=bounds if p.x_max < np.inf else None,
+        solver=p.solver,
+    )
+    controller = LinearMpc(Ad, Bd, config, period=p.period, x_op=eq.x, u_op=eq.u)
+
+    def drive(builder, plant):
+        ports = feedback(controller, controller_input="state")(builder, plant)
+        for name in ("status", "solve_time", "iterations"):
+            ports[name] = controller.GetOutputPort(name)
+        return ports
+
+    logs = simulate_plant(
+        model, p.duration, session=session, drive=drive, x0=x0, painter=painter, log_period=p.period
+    )
+    t, x = logs["state"]
+    status = logs["status"][1][1:, 0].astype(int)
+    seconds = logs["solve_time"][1][1:, 0]
+    u = logs["control"][1][:, 0]
+    theta = x[:, 1] if isinstance(model, CartPole) else x[:, 0]
+    metrics = {
+        "max_abs_u": float(np.abs(u).max()),
+        "max_abs_x": float(np.abs(x[:, 0] - eq.x[0]).max()),
+        "final_angle_error_rad": float(abs(np.angle(np.exp(1j * (theta[-1] - np.pi))))),
+        "solve_time_median_ms": float(np.median(seconds) * 1e3),
+        "solve_time_max_ms": float(seconds.max() * 1e3),
+        "steps_solved": int(np.count_nonzero(status == MpcStatus.SOLVED)),
+        "steps_inaccurate": int(np.count_nonzero(status == MpcStatus.INACCURATE)),
+        "steps_fallback": int(np.count_nonzero(status >= MpcStatus.FALLBACK)),
+    }
+    fig, (ax_x, ax_u) = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
+    ax_x.plot(t, x[:, 0] - eq.x[0], label="x − x* (first state)")
+    ax_x.plot(t, theta - np.pi, label="θ − π")
+    if p.x_max < np.inf:
+        ax_x.axhline(p.x_max, color="r", ls=":")
+        ax_x.axhline(-p.x_max, color="r", ls=":")
+    ax_u.plot(t, u, label="u")
+    ax_u.axhline(p.u_max, color="r", ls=":")
+    ax_u.axhline(-p.u_max, color="r", ls=":")
+    for ax in (ax_x, ax_u):
+        ax.grid(True)
+        ax.legend()
+    ax_u.set(xlabel="t [s]")
+    return ScenarioResult(metrics, {"Constrained MPC on the nonlinear plant": fig})
+
+
+MPC_PARAMETERS = dict(duration=6.0, period=1.0 / 64.0, horizon=30, r=0.1, solver="osqp")
+
+
+@register(
+    "cartpole-mpc",
+    description=(
+        "Constrained linear MPC (|u| ≤ u_max, |x| ≤ x_max soft, Riccati terminal cost, persistent "
+        "OSQP workspace) on the nonlinear cart-pole, started near the track limit."
+    ),
+    metrics=(
+        "max_abs_u",
+        "max_abs_x",
+        "final_angle_error_rad",
+        "solve_time_median_ms",
+        "steps_fallback",
+    ),
+    u_max=10.0,
+    x_max=1.0,
+    q=(10.0, 10.0, 1.0, 1.0),
+    x0=0.6,
+    v0=1.5,
+    theta0=0.3,
+    **MPC_PARAMETERS,
+)
+def cartpole_mpc(p, session):
+    model = CartPole()
+    x0 = [p.x0, np.pi + p.theta0, p.v0, 0.0]  # heading for the track limit
+    return _mpc_run(model, p, session, x0, lambda m: MakeCartPolePainter(m, model))
+
+
+@register(
+    "pendulum-mpc",
+    description="Constrained linear MPC for the torque-limited pendulum near the top.",
+    metrics=("max_abs_u", "final_angle_error_rad", "solve_time_median_ms", "steps_fallback"),
+    u_max=5.0,
+    x_max=np.inf,
+    q=(10.0, 1.0),
+    x0=0.0,
+    theta0=0.4,
+    **MPC_PARAMETERS,
+)
+def pendulum_mpc(p, session):
+    model = Pendulum()
+    return _mpc_run(
+        model, p, session, [np.pi + p.theta0, 0.0], lambda m: MakePendulumPainter(m, model)
     )
