@@ -130,3 +130,23 @@ def test_mpc_configuration_errors(kwargs, match):
         MpcQp(AD, BD, MpcConfig(**({"Q": Q, "R": R} | kwargs)))
     with pytest.raises(ValueError, match="Incompatible dimensions of B"):
         MpcQp(AD, np.ones((3, 1)), MpcConfig())
+
+
+def test_home_made_solvers_match_the_exact_solve_along_the_pendulum_loop(capsys):
+    assert main(["run", "mpc-solvers", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)["metrics"]
+    for solver in ("fista", "admm", "osqp"):
+        assert m[f"{solver}_max_u_error"] < 1e-3  # N·m, against Clarabel on the same QP
+    assert m["steps_over_budget"] == 0  # every solve well inside the course's 20 ms
+
+
+def test_ltv_mpc_tracks_the_planned_path_within_its_limits(capsys):
+    assert main(["run", "robot-mpc", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    m, p = out["metrics"], out["parameters"]
+    assert m["max_tracking_error_m"] < 0.03 < m["initial_error_m"] + 1e-9  # converged from 5 cm
+    assert m["max_abs_v"] <= p["v_max"] + 1e-9 and m["max_abs_omega"] <= p["omega_max"] + 1e-9
+    # Accelerations are constraints of the QP, met to the solver's tolerance (1e-6).
+    assert m["max_abs_accel"] <= p["a_max"] * (1 + 1e-3)
+    assert m["max_abs_angular_accel"] <= p["alpha_max"] * (1 + 1e-3)
+    assert m["steps_fallback"] == 0

@@ -11,10 +11,11 @@ from diagrams.builders import feedback, simulate_plant
 from diagrams.registry import ScenarioResult, register
 from systems.controllers import StateFeedback
 from systems.controllers.bang_bang import BangBang
-from systems.controllers.mpc import LinearMpc, MpcConfig, MpcStatus
+from systems.controllers.ltv_mpc import UnicycleTrackingMpc
+from systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
 from systems.controllers.swing_up import EnergySwingUp, SwingUpMode
-from systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant
-from systems.visualizers import MakeCartPolePainter, MakePendulumPainter
+from systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant, Unicycle
+from systems.visualizers import MakeCartPolePainter, MakeMobileBasePainter, MakePendulumPainter
 
 
 def _time_to_origin(t, x, tolerance):
@@ -267,4 +268,168 @@ def pendulum_mpc(p, session):
     model = Pendulum()
     return _mpc_run(
         model, p, session, [np.pi + p.theta0, 0.0], lambda m: MakePendulumPainter(m, model)
+    )
+
+
+@register(
+    "mpc-solvers",
+    description=(
+        "Challenge ★★★ (2): the pendulum MPC as a QP in the input sequence (|u| ≤ u_max), "
+        "solved along a closed-loop run by our FISTA (accelerated projected gradient) and "
+        "our ADMM, against OSQP and an exact interior-point solve: error, iterations, time "
+        "per step against the 20 ms budget."
+    ),
+    metrics=(
+        "fista_max_u_error",
+        "admm_max_u_error",
+        "osqp_max_u_error",
+        "fista_median_ms",
+        "admm_median_ms",
+        "osqp_median_ms",
+        "steps_over_budget",
+    ),
+    steps=200,
+    horizon=30,
+    period=1.0 / 64.0,
+    u_max=5.0,
+    theta0=0.4,
+    budget_ms=20.0,
+    r=0.1,
+    q=(10.0, 1.0),
+)
+def mpc_solvers(p, session):
+    model = Pendulum()
+    eq = model.upright()
+    linear = linearize(Plant(model), eq.x, eq.u)
+    Ad, Bd = discretize(linear.A(), linear.B(), p.period)
+    problems = {
+        solver: MpcQp(
+            Ad,
+            Bd,
+            MpcConfig(
+                horizon=p.horizon,
+                Q=np.diag(p.q),
+                R=[[p.r]],
+                u_min=-p.u_max,
+                u_max=p.u_max,
+                solver=solver,
+            ),
+        )
+        for solver in ("fista", "admm", "osqp")
+    }
+    exact_qp = problems["fista"]  # same condensed QP, solved by Clarabel
+    metrics, times, errors = {}, {}, {}
+    for k, (solver, mpc) in enumerate(problems.items()):
+        x, warm = np.array([p.theta0, 0.0]), None
+        times[solver], errors[solver], iterations = [], [], []
+        for _ in range(p.steps):
+            z, _, iters, seconds = mpc.solve(x, warm=warm)
+            exact = exact_qp.inputs(exact_qp.solve_exact(x))[0]
+            u = mpc.inputs(z[0])[0] if z is not None else -float(mpc.K @ x)
+            times[solver].append(seconds * 1e3)
+            errors[solver].append(abs(u - exact))
+            iterations.append(iters)
+            warm = mpc.shift(z) if z is not None else None
+            x = Ad @ x + Bd[:, 0] * np.clip(u, -p.u_max, p.u_max)  # linear model of the loop
+        metrics[f"{solver}_max_u_error"] = float(max(errors[solver]))
+        metrics[f"{solver}_median_ms"] = float(np.median(times[solver]))
+        metrics[f"{solver}_max_ms"] = float(np.max(times[solver]))
+        metrics[f"{solver}_median_iterations"] = float(np.median(iterations))
+        session.progress((k + 1) / len(problems), "MPC solvers")
+    metrics["steps_over_budget"] = int(
+        sum(np.count_nonzero(np.array(t) > p.budget_ms) for t in times.values())
+    )
+    fig, (ax_t, ax_e) = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
+    for solver in problems:
+        ax_t.semilogy(times[solver], label=solver)
+        ax_e.semilogy(np.maximum(errors[solver], 1e-12), label=solver)
+    ax_t.axhline(p.budget_ms, color="r", ls=":", label="20 ms budget")
+    ax_t.set(ylabel="solve time [ms]")
+    ax_e.set(xlabel="step", ylabel="|u − u_exact| [N·m]")
+    for ax in (ax_t, ax_e):
+        ax.grid(True)
+        ax.legend()
+    return ScenarioResult(metrics, {"Solvers along the closed loop": fig})
+
+
+@register(
+    "robot-mpc",
+    description=(
+        "LTV MPC for the differential-drive robot tracking the grid-20 plan (A*, string "
+        "pulling, arcs, timing): linearised along the reference each step, with limits on "
+        "v, ω and their accelerations; started off the path."
+    ),
+    metrics=(
+        "max_tracking_error_m",
+        "rms_tracking_error_m",
+        "max_abs_v",
+        "max_abs_omega",
+        "steps_fallback",
+    ),
+    horizon=20,
+    period=1.0 / 32.0,
+    v_max=0.6,
+    omega_max=2.5,
+    a_max=1.5,
+    alpha_max=6.0,
+    offset_y=0.05,
+    offset_theta=0.2,
+)
+def robot_mpc(p, session):
+    from diagrams.scenarios.planning import grid20_trajectory
+
+    trajectory = grid20_trajectory()
+    controller = UnicycleTrackingMpc(
+        trajectory,
+        period=p.period,
+        horizon=p.horizon,
+        v_max=p.v_max,
+        omega_max=p.omega_max,
+        a_max=p.a_max,
+        alpha_max=p.alpha_max,
+    )
+    start = trajectory.value(0.0).ravel() + np.array([0.0, p.offset_y, p.offset_theta])
+    duration = trajectory.end_time() + 1.0
+
+    def drive(builder, plant):
+        block = builder.AddSystem(controller)
+        builder.Connect(plant.GetOutputPort("pose"), block.GetInputPort("pose"))
+        builder.Connect(block.GetOutputPort("command"), plant.get_input_port())
+        return {"command": block.GetOutputPort("command"), "status": block.GetOutputPort("status")}
+
+    logs = simulate_plant(
+        Unicycle(),
+        duration,
+        session=session,
+        drive=drive,
+        x0=start,
+        logged=("pose",),
+        painter=lambda m: MakeMobileBasePainter(m, radius=0.15),
+        log_period=p.period,
+    )
+    t, pose = logs["pose"]
+    reference = np.array([trajectory.value(min(s, trajectory.end_time())).ravel() for s in t])
+    error = np.linalg.norm(pose[:, :2] - reference[:, :2], axis=1)
+    settled = t > 1.0
+    command = logs["command"][1]
+    accel = np.abs(np.diff(command, axis=0)) / p.period
+    fig = plt.figure(figsize=(6, 6))
+    ax = fig.subplots()
+    ax.plot(reference[:, 0], reference[:, 1], "k--", label="reference (grid-20 plan)")
+    ax.plot(pose[:, 0], pose[:, 1], label="robot")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title="LTV MPC tracking")
+    ax.set_aspect("equal")
+    ax.legend()
+    return ScenarioResult(
+        {
+            "max_tracking_error_m": float(error[settled].max()),
+            "rms_tracking_error_m": float(np.sqrt(np.mean(error[settled] ** 2))),
+            "initial_error_m": float(error[0]),
+            "max_abs_v": float(np.abs(command[:, 0]).max()),
+            "max_abs_omega": float(np.abs(command[:, 1]).max()),
+            "max_abs_accel": float(accel[:, 0].max()),
+            "max_abs_angular_accel": float(accel[:, 1].max()),
+            "steps_fallback": int(np.count_nonzero(logs["status"][1][1:, 0] >= MpcStatus.FALLBACK)),
+        },
+        {"Path tracking": fig},
     )

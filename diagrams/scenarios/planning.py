@@ -162,10 +162,21 @@ PLAN_PARAMETERS = dict(
     **PLAN_PARAMETERS,
 )
 def grid_20(p, session):
-    grid = OccupancyGrid.from_shapes(
+    return plan_on_grid(grid20_map(), p, session)
+
+
+def grid20_map() -> OccupancyGrid:
+    return OccupancyGrid.from_shapes(
         (2.0, 2.0), resolution=0.1, circles=GRID20_BLOCKS, polygons=GRID20_WALLS
     )
-    return plan_on_grid(grid, p, session)
+
+
+def grid20_trajectory(v_max=0.5, a_max=1.0, omega_max=2.0):
+    """The exercise's timed path (x, y, θ)(t): the reference of ``robot-mpc``."""
+    inflated = grid20_map().inflate(0.2)
+    raw = astar(inflated, (0.25, 0.25), (1.75, 1.75))
+    smooth = fillet(inflated, string_pull(inflated, raw.points), 0.3)
+    return time_parameterize(smooth, v_max=v_max, a_max=a_max, omega_max=omega_max).trajectory
 
 
 @register(
