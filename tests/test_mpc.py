@@ -150,3 +150,45 @@ def test_ltv_mpc_tracks_the_planned_path_within_its_limits(capsys):
     assert m["max_abs_accel"] <= p["a_max"] * (1 + 1e-3)
     assert m["max_abs_angular_accel"] <= p["alpha_max"] * (1 + 1e-3)
     assert m["steps_fallback"] == 0
+
+
+def test_preview_of_a_constant_target_equals_the_constant_reference(rng):
+    mpc = MpcQp(AD, BD, MpcConfig(horizon=20, Q=Q, R=R, u_min=-10, u_max=10))
+    x0, target = rng.normal(0, 0.05, 4), np.array([0.3, 0.0, 0.0, 0.0])
+    constant = mpc.inputs(mpc.solve_exact(x0, r=target))
+    preview = mpc.inputs(mpc.solve_exact(x0, r=np.tile(target, (20, 1))))
+    np.testing.assert_allclose(preview, constant, atol=1e-6)
+    # A target that only moves at the end of the horizon is anticipated now.
+    late = np.zeros((20, 4))
+    late[10:, 0] = 0.3
+    assert (
+        abs(mpc.inputs(mpc.solve_exact(x0, r=late))[0] - mpc.inputs(mpc.solve_exact(x0))[0]) > 1e-3
+    )
+    with pytest.raises(ValueError, match=r"r must have shape \(4,\) or \(20, 4\)"):
+        mpc.qp(x0, r=np.zeros(3))
+
+
+@pytest.mark.parametrize("solver", ["osqp", "admm"])
+def test_general_linear_constraints_hold(rng, solver):
+    # F x_{k+1} + G u_k ≤ h: the cart's speed plus a tenth of the force stays below 0.2.
+    F, G, h = np.array([[0.0, 0.0, 1.0, 0.0]]), np.array([[0.1]]), [0.2]
+    mpc = MpcQp(
+        AD,
+        BD,
+        MpcConfig(
+            horizon=20, Q=Q, R=R, u_min=-10, u_max=10, F=F, G=G, h=h, solver=solver, max_iter=20000
+        ),
+    )
+    x0 = np.array([-0.5, 0.05, 0.0, 0.0])
+    z, status, _, _ = mpc.solve(x0)
+    assert status == "solved"
+    U = mpc.inputs(z[0]).reshape(20, 1)
+    x, worst = x0, -np.inf
+    for u in U:
+        x = AD @ x + BD @ u
+        worst = max(worst, (F @ x + G @ u)[0])
+    assert worst <= 0.2 + 1e-4
+    unconstrained = MpcQp(AD, BD, MpcConfig(horizon=20, Q=Q, R=R, u_min=-10, u_max=10))
+    assert not np.allclose(
+        unconstrained.inputs(unconstrained.solve_exact(x0)), U.ravel(), atol=1e-3
+    )

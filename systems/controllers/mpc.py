@@ -58,7 +58,12 @@ def _vector(name, value, size, fill):
 
 @dataclass(frozen=True, eq=False)
 class MpcConfig:
-    """Horizon, weights, limits and solver of a linear MPC (SI units of the model)."""
+    """Horizon, weights, limits and solver of a linear MPC (SI units of the model).
+
+    Boxes ``u_min ≤ u ≤ u_max``, rates ``|Δu| ≤ du_max`` (hard), state boxes
+    ``x_min ≤ x ≤ x_max`` (soft, weight ``slack_weight`` per unit of violation),
+    and general hard constraints ``F x_{k+1} + G u_k ≤ h`` for every step.
+    """
 
     horizon: int = 30
     Q: np.ndarray | None = None
@@ -68,6 +73,9 @@ class MpcConfig:
     du_max: object = None
     x_min: object = None
     x_max: object = None
+    F: np.ndarray | None = None
+    G: np.ndarray | None = None
+    h: object = None
     slack_weight: float = 1e4
     solver: str = "osqp"
     max_iter: int = 4000
@@ -153,6 +161,18 @@ class MpcQp:
         if ns:
             CX = self.Csel @ self.Xz
             rows += [CX - self.Sz, CX + self.Sz, self.Sz]  # x − s ≤ x_max, x + s ≥ x_min, s ≥ 0
+        self.num_general = 0
+        if config.F is not None or config.G is not None:
+            if config.h is None:
+                raise ValueError("general constraints need h (F x + G u ≤ h)")
+            h = np.atleast_1d(np.asarray(config.h, float))
+            F = np.zeros((h.size, n)) if config.F is None else as_matrix("F", config.F, (h.size, n))
+            G = np.zeros((h.size, m)) if config.G is None else as_matrix("G", config.G, (h.size, m))
+            Fbar, Gbar = scipy.linalg.block_diag(*([F] * N)), scipy.linalg.block_diag(*([G] * N))
+            rows.append(Fbar @ self.Xz + Gbar @ self.Uz)
+            self._h = np.tile(h, N)
+            self._fx = Fbar @ self.Xc
+            self.num_general = h.size * N
         if sparse:  # x_{k+1} − A x_k − B u_k = 0 (x_1 − B u_0 = A x0)
             shift = np.eye(nx, k=-n)
             dynamics = self.Xz - scipy.linalg.block_diag(*([A] * N)) @ shift @ self.Xz
@@ -160,9 +180,9 @@ class MpcQp:
             rows.append(dynamics)
         self.Aqp = np.vstack(rows)
         # The step data are affine in (x0, r, u_ref): precompute the small maps once.
-        tile_x, tile_u = np.tile(np.eye(n), (N, 1)), np.tile(np.eye(m), (N, 1))
+        tile_u = np.tile(np.eye(m), (N, 1))
         self._q_x = 2 * self.Xz.T @ self.Qbar @ self.Xc
-        self._q_r = -2 * self.Xz.T @ self.Qbar @ tile_x
+        self._q_r = -2 * self.Xz.T @ self.Qbar  # times the stacked reference r_1..r_N
         self._q_u = -2 * self.Uz.T @ self.Rbar @ tile_u
         self._q_s = config.slack_weight * self.Sz.sum(axis=0)
         self._cx = self.Csel @ self.Xc
@@ -175,6 +195,13 @@ class MpcQp:
         x0 = np.asarray(x0, float)
         r = np.zeros(n) if r is None else np.asarray(r, float)
         u_ref = np.zeros(m) if u_ref is None else np.asarray(u_ref, float)
+        r = np.asarray(r, float)
+        if r.shape == (n,):
+            r = np.tile(r, N)
+        elif r.shape == (N, n):  # a previewed reference trajectory
+            r = r.ravel()
+        else:
+            raise ValueError(f"r must have shape ({n},) or ({N}, {n}); found {r.shape}")
         q = self._q_x @ x0 + self._q_r @ r + self._q_u @ u_ref + self._q_s
         lo = [np.tile(self.u_min, N)]
         hi = [np.tile(self.u_max, N)]
@@ -191,6 +218,9 @@ class MpcQp:
             ns = self.num_slack
             lo += [np.full(ns, -np.inf), np.tile(self.x_min[self.soft], N) - cx, np.zeros(ns)]
             hi += [np.tile(self.x_max[self.soft], N) - cx, np.full(ns, np.inf), np.full(ns, np.inf)]
+        if self.num_general:
+            lo.append(np.full(self.num_general, -np.inf))
+            hi.append(self._h - self._fx @ x0)
         if self.form == "sparse":
             first = np.zeros(N * n)
             first[:n] = self.A @ x0
@@ -363,7 +393,9 @@ class LinearMpc(LeafSystem):
         - iterations
 
     Every ``period`` [s] the QP is solved for the current ``state`` (n) and
-    ``reference`` (n, the target state; optional — zero when unconnected);
+    ``reference`` (the target state, n; with ``preview=True`` the targets of
+    the next N steps stacked, N·n; optional — the operating point when
+    unconnected);
     the first input is applied and held. ``status`` is an :class:`MpcStatus`,
     ``solve_time`` [s] and ``iterations`` describe the last solve. On a
     failed or stalled solve the previous plan, shifted by one step, is applied
@@ -371,15 +403,18 @@ class LinearMpc(LeafSystem):
     back. The warm start (primal and dual) and the plan live in abstract state.
     """
 
-    def __init__(self, A, B, config: MpcConfig, *, period: float, x_op=None, u_op=None):
+    def __init__(
+        self, A, B, config: MpcConfig, *, period: float, x_op=None, u_op=None, preview=False
+    ):
         super().__init__()
         self.qp = MpcQp(A, B, config)
+        self.preview = bool(preview)
         self.period = check_positive("period", period)
         n, m = self.qp.n, self.qp.m
         self.x_op = np.zeros(n) if x_op is None else np.asarray(x_op, float)
         self.u_op = np.zeros(m) if u_op is None else np.asarray(u_op, float)
         self._x = self.DeclareVectorInputPort("state", n)
-        self._r = self.DeclareVectorInputPort("reference", n)
+        self._r = self.DeclareVectorInputPort("reference", n * config.horizon if preview else n)
         self._u = self.DeclareDiscreteState(BasicVector(self.u_op.copy()))
         self._info = self.DeclareDiscreteState(BasicVector([float(MpcStatus.SOLVED), 0.0, 0.0]))
         self._plan = self.DeclareAbstractState(AbstractValue.Make((None, None, 0)))
@@ -404,7 +439,13 @@ class LinearMpc(LeafSystem):
 
     def _update(self, context, state):
         x = self._x.Eval(context)
-        r = self._r.Eval(context) if self._r.HasValue(context) else self.x_op
+        r = (
+            self._r.Eval(context)
+            if self._r.HasValue(context)
+            else np.tile(self.x_op, self.qp.N if self.preview else 1)
+        )
+        if self.preview:
+            r = r.reshape(self.qp.N, self.qp.n)
         u_prev = context.get_discrete_state(self._u).CopyToVector() - self.u_op
         plan, warm, age = context.get_abstract_state(self._plan).get_value()
         dx = x - self.x_op
