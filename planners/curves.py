@@ -33,17 +33,8 @@ class CarSpace(SE2Space):
     reverse: bool = False
 
     def make(self):
-        space = (
-            ob.ReedsSheppStateSpace(self.radius)
-            if self.reverse
-            else ob.DubinsStateSpace(self.radius)
-        )
-        bounds = ob.RealVectorBounds(2)
-        for i in range(2):
-            bounds.setLow(i, float(self.low[i]))
-            bounds.setHigh(i, float(self.high[i]))
-        space.setBounds(bounds)
-        return space
+        kind = ob.ReedsSheppStateSpace if self.reverse else ob.DubinsStateSpace
+        return self.bounded(kind(self.radius))
 
     def _ompl(self):
         # One OMPL space per CarSpace value, for distances and interpolation.

@@ -128,7 +128,10 @@ class SE2Space(_StraightMotions):
     dimension: int = 3
 
     def make(self):
-        space = ob.SE2StateSpace()
+        return self.bounded(ob.SE2StateSpace())
+
+    def bounded(self, space):
+        """Set the (x, y) box of an SE(2)-like OMPL space; returns it."""
         bounds = ob.RealVectorBounds(2)
         for i in range(2):
             bounds.setLow(i, float(self.low[i]))
