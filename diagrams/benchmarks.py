@@ -384,30 +384,32 @@ def bench_mpc(session: Session) -> dict:
             time_limit=0.02,
         )
         mpc = MpcQp(Ad, Bd, config)
+        # Pass 1: our controller alone along the closed loop (as it runs in the block).
         x, u_prev, warm = np.array([0.6, 0.3, 1.5, 0.0]), None, None
-        ours, rebuild, errors, statuses = [], [], [], []
+        visited, ours, statuses, applied = [], [], [], []
         for _ in range(150):
+            visited.append((x.copy(), u_prev))
             z, status, _, seconds = mpc.solve(x, u_prev=u_prev, warm=warm)
-            exact = mpc.solve_exact(x, u_prev=u_prev)
-            start = time.perf_counter()
-            _rebuild_and_solve(mpc, x, u_prev)
-            rebuild.append(time.perf_counter() - start)
             ours.append(seconds)
             statuses.append(status)
             u = mpc.inputs(z[0])[:1] if status in ("solved", "inaccurate") else -mpc.K @ x
-            if status == "solved":
-                errors.append(abs(u[0] - exact[0]))
-            warm = (
-                (np.concatenate([z[0][1:N], z[0][N - 1 : N], z[0][N:]]), z[1])
-                if z is not None
-                else None
-            )
+            applied.append(u[0] if status == "solved" else None)
+            warm = mpc.shift(z) if z is not None else None
             x = Ad @ x + Bd @ np.clip(u, -10, 10)
             u_prev = np.clip(u, -10, 10)
+        # Pass 2: the exact solve and the rebuild baseline on the same QPs.
+        rebuild, errors = [], []
+        for (x, u_prev), u in zip(visited, applied, strict=True):
+            exact = mpc.inputs(mpc.solve_exact(x, u_prev=u_prev))[0]
+            start = time.perf_counter()
+            _rebuild_and_solve(mpc, x, u_prev)
+            rebuild.append(time.perf_counter() - start)
+            if u is not None:
+                errors.append(abs(u - exact))
         ours_ms, rebuild_ms = np.array(ours) * 1e3, np.array(rebuild) * 1e3
         rows.append(
             {
-                "case": f"cart-pole MPC, N = {N}",
+                "case": f"cart-pole MPC, N = {N} ({mpc.form} QP)",
                 "ours": "persistent OSQP workspace, warm-started",
                 "median_ms": float(np.median(ours_ms)),
                 "p99_ms": float(np.percentile(ours_ms, 99)),

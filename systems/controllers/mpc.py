@@ -91,21 +91,26 @@ class MpcConfig:
         check_positive("tolerance", self.tolerance)
 
 
+CONDENSED_CONDITION_LIMIT = 1e6
+
+
 class MpcQp:
     """The MPC QP of a discrete model (A, B): built once, solved for many (x0, r, u_prev).
 
     ``form="condensed"`` keeps only the inputs (and slacks) as variables,
     X = Φx0 + ΓU (the course's formulation, used by ``fista`` and ``admm``);
     ``form="sparse"`` keeps the states too, with the dynamics as equality
-    rows: far better conditioned for an unstable plant and a long horizon
-    (used by ``osqp``). Both give the same optimum.
+    rows: far better conditioned for an unstable plant and a long horizon.
+    ``form="auto"`` (OSQP's default) takes the condensed form while its
+    Hessian's condition number stays below 1e6, else the sparse one. Both
+    give the same optimum.
     """
 
     def __init__(self, A, B, config: MpcConfig, form: str | None = None):
         A, B, _, _ = state_space(A, B)
         self.A, self.B, self.config = A, B, config
-        self.form = form or ("sparse" if config.solver == "osqp" else "condensed")
-        check_choice("form", self.form, ("condensed", "sparse"))
+        self.form = form or ("auto" if config.solver == "osqp" else "condensed")
+        check_choice("form", self.form, ("auto", "condensed", "sparse"))
         if config.solver == "fista" and self.form != "condensed":
             raise ValueError("the fista solver needs the condensed form")
         n, m, N = A.shape[0], B.shape[1], config.horizon
@@ -128,24 +133,30 @@ class MpcQp:
         self.soft = np.flatnonzero(np.isfinite(self.x_min) | np.isfinite(self.x_max))
         nu, nx, ns = N * m, N * n, N * self.soft.size
         self.num_slack = ns
+        powers = [np.linalg.matrix_power(A, k) for k in range(N + 1)]
+        Gamma = np.zeros((nx, nu))
+        for k in range(N):
+            for j in range(k + 1):
+                Gamma[k * n : (k + 1) * n, j * m : (j + 1) * m] = powers[k - j] @ B
+        self.Qbar = scipy.linalg.block_diag(*([Q] * (N - 1) + [P_dare]))
+        self.Rbar = scipy.linalg.block_diag(*([R] * N))
+        if self.form == "auto":
+            # The condensed QP is smaller (faster per iteration) but its Hessian's
+            # conditioning grows with the horizon for an unstable plant: switch to the
+            # sparse form before it hurts OSQP's accuracy.
+            condition = np.linalg.cond(Gamma.T @ self.Qbar @ Gamma + self.Rbar)
+            self.form = "condensed" if condition < CONDENSED_CONDITION_LIMIT else "sparse"
         sparse = self.form == "sparse"
         nz = nu + ns + (nx if sparse else 0)
         # Selectors: U = Uz z, S = Sz z, X = Xz z + Xc x0.
         self.Uz = np.eye(nu, nz)
         self.Sz = np.eye(ns, nz, k=nu)
-        powers = [np.linalg.matrix_power(A, k) for k in range(N + 1)]
         if sparse:
             self.Xz = np.eye(nx, nz, k=nu + ns)
             self.Xc = np.zeros((nx, n))
         else:
-            Gamma = np.zeros((nx, nu))
-            for k in range(N):
-                for j in range(k + 1):
-                    Gamma[k * n : (k + 1) * n, j * m : (j + 1) * m] = powers[k - j] @ B
             self.Xz = np.hstack([Gamma, np.zeros((nx, ns))])
             self.Xc = np.vstack(powers[1:])
-        self.Qbar = scipy.linalg.block_diag(*([Q] * (N - 1) + [P_dare]))
-        self.Rbar = scipy.linalg.block_diag(*([R] * N))
         eps = 1e-9  # keeps P positive definite in the slacks
         self.P = 2 * (self.Xz.T @ self.Qbar @ self.Xz + self.Uz.T @ self.Rbar @ self.Uz)
         self.P += eps * self.Sz.T @ self.Sz
@@ -183,50 +194,72 @@ class MpcQp:
         tile_u = np.tile(np.eye(m), (N, 1))
         self._q_x = 2 * self.Xz.T @ self.Qbar @ self.Xc
         self._q_r = -2 * self.Xz.T @ self.Qbar  # times the stacked reference r_1..r_N
+        self._q_r_tiled = self._q_r @ np.tile(np.eye(n), (N, 1))
         self._q_u = -2 * self.Uz.T @ self.Rbar @ tile_u
         self._q_s = config.slack_weight * self.Sz.sum(axis=0)
         self._cx = self.Csel @ self.Xc
+        self._layout()
         self._osqp = None
         self._admm = None
 
-    def qp(self, x0, r=None, u_ref=None, u_prev=None):
-        """(q, l, u) of ½ zᵀPz + qᵀz s.t. l ≤ A z ≤ u for this step (P and A are fixed)."""
-        N, n, m = self.N, self.n, self.m
-        x0 = np.asarray(x0, float)
-        r = np.zeros(n) if r is None else np.asarray(r, float)
-        u_ref = np.zeros(m) if u_ref is None else np.asarray(u_ref, float)
-        r = np.asarray(r, float)
-        if r.shape == (n,):
-            r = np.tile(r, N)
-        elif r.shape == (N, n):  # a previewed reference trajectory
-            r = r.ravel()
-        else:
-            raise ValueError(f"r must have shape ({n},) or ({N}, {n}); found {r.shape}")
-        q = self._q_x @ x0 + self._q_r @ r + self._q_u @ u_ref + self._q_s
-        lo = [np.tile(self.u_min, N)]
-        hi = [np.tile(self.u_max, N)]
+    def _layout(self):
+        """Constant parts of the bounds and the slices that depend on (x0, u_prev)."""
+        N, n, m, ns = self.N, self.n, self.m, self.num_slack
+        lo, hi, at = [np.tile(self.u_min, N)], [np.tile(self.u_max, N)], N * m
+        self._rate = self._states = self._general = self._dynamics = None
         if self.has_rate:
-            first = np.zeros(N * m)
-            if u_prev is not None:
-                first[:m] = np.asarray(u_prev, float)
-            lo.append(np.tile(-self.du_max, N) + first)
-            hi.append(np.tile(self.du_max, N) + first)
-            if u_prev is None:  # no previous input: the first step is free
-                lo[-1][:m], hi[-1][:m] = -np.inf, np.inf
-        if self.num_slack:
-            cx = self._cx @ x0
-            ns = self.num_slack
-            lo += [np.full(ns, -np.inf), np.tile(self.x_min[self.soft], N) - cx, np.zeros(ns)]
-            hi += [np.tile(self.x_max[self.soft], N) - cx, np.full(ns, np.inf), np.full(ns, np.inf)]
+            lo.append(np.tile(-self.du_max, N))
+            hi.append(np.tile(self.du_max, N))
+            self._rate, at = at, at + N * m
+        if ns:
+            lo += [np.full(ns, -np.inf), np.tile(self.x_min[self.soft], N), np.zeros(ns)]
+            hi += [np.tile(self.x_max[self.soft], N), np.full(ns, np.inf), np.full(ns, np.inf)]
+            self._states, at = at, at + 3 * ns
         if self.num_general:
             lo.append(np.full(self.num_general, -np.inf))
-            hi.append(self._h - self._fx @ x0)
+            hi.append(self._h.copy())
+            self._general, at = at, at + self.num_general
         if self.form == "sparse":
-            first = np.zeros(N * n)
-            first[:n] = self.A @ x0
-            lo.append(first)
-            hi.append(first.copy())
-        return q, np.concatenate(lo), np.concatenate(hi)
+            lo.append(np.zeros(N * n))
+            hi.append(np.zeros(N * n))
+            self._dynamics = at
+        self._lo0, self._hi0 = np.concatenate(lo), np.concatenate(hi)
+
+    def qp(self, x0, r=None, u_ref=None, u_prev=None):
+        """(q, l, u) of ½ zᵀPz + qᵀz s.t. l ≤ A z ≤ u for this step (P and A are fixed).
+
+        Only the pieces that depend on x0, r, u_ref and u_prev are computed.
+        """
+        N, n, m, ns = self.N, self.n, self.m, self.num_slack
+        x0 = np.asarray(x0, float)
+        r = np.zeros(n) if r is None else np.asarray(r, float)
+        if r.shape == (n,):
+            q = self._q_x @ x0 + self._q_r_tiled @ r + self._q_s
+        elif r.shape == (N, n):  # a previewed reference trajectory
+            q = self._q_x @ x0 + self._q_r @ r.ravel() + self._q_s
+        else:
+            raise ValueError(f"r must have shape ({n},) or ({N}, {n}); found {r.shape}")
+        if u_ref is not None:
+            q = q + self._q_u @ np.asarray(u_ref, float)
+        lo, hi = self._lo0.copy(), self._hi0.copy()
+        if self._rate is not None:
+            first = slice(self._rate, self._rate + m)
+            if u_prev is None:  # no previous input: the first step is free
+                lo[first], hi[first] = -np.inf, np.inf
+            else:
+                lo[first] += u_prev
+                hi[first] += u_prev
+        if self._states is not None:
+            cx = self._cx @ x0
+            hi[self._states : self._states + ns] -= cx
+            lo[self._states + ns : self._states + 2 * ns] -= cx
+        if self._general is not None:
+            hi[self._general : self._general + self.num_general] -= self._fx @ x0
+        if self._dynamics is not None:
+            lo[self._dynamics : self._dynamics + n] = hi[self._dynamics : self._dynamics + n] = (
+                self.A @ x0
+            )
+        return q, lo, hi
 
     def inputs(self, z) -> np.ndarray:
         """The input sequence U (N·m) of a solution z."""
@@ -281,7 +314,8 @@ class MpcQp:
                 time_limit=cfg.time_limit,
                 warm_starting=True,
                 adaptive_rho=True,
-                check_termination=10,
+                rho=1.0,
+                check_termination=5,
             )
         else:
             self._osqp.update(q=q, l=lo, u=hi)
