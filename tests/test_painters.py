@@ -79,3 +79,13 @@ def test_paths_and_obstacles_are_drawn(meshcat):
     paint_obstacles(meshcat, [[0.5, 0.5, 0.1], [1.5, 0.2, 0.3]], name="test_obstacles")
     assert meshcat.HasPath("test_path")
     assert meshcat.HasPath("test_obstacles/0") and meshcat.HasPath("test_obstacles/1")
+
+
+def test_occupancy_rows_are_merged_into_boxes(meshcat):
+    from systems.visualizers import paint_occupancy
+
+    occupied = np.zeros((3, 5), bool)
+    occupied[0, 1:4] = True  # one run
+    occupied[2, [0, 4]] = True  # two runs
+    paint_occupancy(meshcat, occupied, 0.1, name="test_map")
+    assert meshcat.HasPath("test_map/2") and not meshcat.HasPath("test_map/3")

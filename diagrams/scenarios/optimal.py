@@ -15,7 +15,14 @@ from systems.controllers.ltv_mpc import UnicycleTrackingMpc
 from systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
 from systems.controllers.swing_up import EnergySwingUp, SwingUpMode
 from systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant, Unicycle
-from systems.visualizers import MakeCartPolePainter, MakeMobileBasePainter, MakePendulumPainter
+from systems.visualizers import (
+    MakeCartPolePainter,
+    MakeMobileBasePainter,
+    MakePendulumPainter,
+    paint_occupancy,
+    paint_path,
+    set_top_view,
+)
 
 
 def _time_to_origin(t, x, tolerance):
@@ -376,9 +383,15 @@ def mpc_solvers(p, session):
     offset_theta=0.2,
 )
 def robot_mpc(p, session):
-    from diagrams.scenarios.planning import grid20_trajectory
+    from diagrams.scenarios.planning import grid20_map, grid20_trajectory
 
     trajectory = grid20_trajectory()
+    if session.meshcat is not None:
+        grid = grid20_map()
+        paint_occupancy(session.meshcat, grid.occupied, grid.resolution, grid.origin)
+        samples = trajectory.vector_values(np.linspace(0, trajectory.end_time(), 400))
+        paint_path(session.meshcat, samples[:2].T)
+        set_top_view(session.meshcat, 0.0, 2.0, 0.0, 2.0)
     controller = UnicycleTrackingMpc(
         trajectory,
         period=p.period,

@@ -19,6 +19,7 @@ from systems.visualizers import (
     MakeArmPainter,
     MakeMobileBasePainter,
     paint_obstacles,
+    paint_occupancy,
     paint_path,
     set_top_view,
 )
@@ -131,6 +132,8 @@ def _replay(session, grid, samples, timed):
     rows, cols = grid.shape
     x0, y0 = grid.origin
     bounds = (x0, x0 + cols * grid.resolution, y0, y0 + rows * grid.resolution)
+    if grid.occupied.size <= 250_000:  # draw small maps only
+        paint_occupancy(session.meshcat, grid.occupied, grid.resolution, grid.origin)
     replay_poses(session, timed.trajectory, bounds, path_xy=samples)
 
 

@@ -8,6 +8,7 @@ from systems.visualizers.painters import (
     Rod,
     RodPainter,
     paint_obstacles,
+    paint_occupancy,
     paint_path,
     set_top_view,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "Rod",
     "RodPainter",
     "paint_obstacles",
+    "paint_occupancy",
     "paint_path",
     "set_top_view",
 ]

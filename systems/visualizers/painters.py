@@ -211,6 +211,33 @@ def paint_obstacles(meshcat: Meshcat, circles, *, name="obstacles", height=0.2):
         meshcat.SetTransform(path, RigidTransform([cx, cy, 0.5 * height]))
 
 
+def paint_occupancy(
+    meshcat: Meshcat, occupied, resolution: float, origin=(0.0, 0.0), *, name="map"
+):
+    """Draw the occupied cells of a grid (rows = y, columns = x) as flat grey boxes.
+
+    Runs of occupied cells along a row are merged into one box each.
+    """
+    from pydrake.geometry import Box
+
+    meshcat.Delete(name)
+    occupied = np.asarray(occupied, bool)
+    count = 0
+    for i, row in enumerate(occupied):
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], row.astype(int), [0]])))
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            width = (stop - start) * resolution
+            centre = [
+                origin[0] + (start * resolution + width / 2),
+                origin[1] + (i + 0.5) * resolution,
+                0.01,
+            ]
+            path = f"{name}/{count}"
+            meshcat.SetObject(path, Box(width, resolution, 0.02), GREY)
+            meshcat.SetTransform(path, RigidTransform(centre))
+            count += 1
+
+
 def set_top_view(meshcat: Meshcat, xmin, xmax, ymin, ymax):
     """Orthographic camera looking down −z onto the x-y plane."""
     down = RotationMatrix(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]))
