@@ -1,4 +1,4 @@
-"""The ``modelfirst`` command line: list, run, plan, analyze, bench."""
+"""The ``modelfirst`` command line: list, run, plan, analyze, bench, simboard."""
 
 from __future__ import annotations
 
@@ -46,6 +46,25 @@ def _print_bench(payload):
                 print(f"  {key:24s} {_number(value)}")
 
 
+def _simboard(args) -> int:
+    from hw.simboard import SimBoard
+
+    if args.vehicle != "rover":
+        raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: rover")
+    scheme, _, address = args.listen.partition(":")
+    if scheme != "udp" or not address:
+        raise ValueError(f"--listen expects udp:HOST:PORT; found {args.listen!r}")
+    board = SimBoard(f"udpin:{address}")
+    print(f"simulated {args.vehicle} listening on {address} (Ctrl-C to stop)", file=sys.stderr)
+    try:
+        board.serve(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        board.link.close()
+    return 0
+
+
 def _parser():
     parser = argparse.ArgumentParser(prog="modelfirst", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -65,6 +84,12 @@ def _parser():
             p.add_argument(
                 "--meshcat", action="store_true", help="serve Meshcat live (prints the URL)"
             )
+    p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
+    p_board.add_argument("--vehicle", default="rover", help="rover (copter and motor come next)")
+    p_board.add_argument("--listen", default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT")
+    p_board.add_argument(
+        "--duration", type=float, default=None, help="seconds (default: until Ctrl-C)"
+    )
     p_bench = sub.add_parser("bench", help="run a benchmark (medians, same-run baseline)")
     p_bench.add_argument("name", help=f"one of: {', '.join(benchmarks())}")
     p_bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -92,6 +117,8 @@ def main(argv=None) -> int:
                 for row in table:
                     print(f"{row['name']:24s} {row['description']}")
             return 0
+        if args.command == "simboard":
+            return _simboard(args)
         if args.command in ("run", "plan"):
             kind = "plan" if args.command == "plan" else None
             payload, _ = run_command(

@@ -1,0 +1,147 @@
+"""The rover bridge against the simulated board on loopback (real-time runs of a few
+seconds: the protocol's clocks are wall clocks)."""
+
+import collections
+import itertools
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput
+from pymavlink import mavutil
+
+from hw.bridge import Phase, RoverBridge
+from hw.link import MavlinkLink, load_signing_key
+from hw.simboard import ROVER_GUIDED, Faults, SimBoard
+
+PORTS = itertools.count(14600)
+Rig = collections.namedtuple("Rig", "board bridge command simulator log context")
+
+
+class Command(LeafSystem):
+    """(v, ω) that a test can change between runs."""
+
+    def __init__(self):
+        super().__init__()
+        self.value = np.array([0.3, 0.2])
+        self.DeclareVectorOutputPort("command", 2, lambda c, out: out.SetFromVector(self.value))
+
+
+@pytest.fixture
+def rig(tmp_path):
+    made = []
+
+    def make(*, faults=None, key=None, require=False, bridge_key=None):
+        port = next(PORTS)
+        board = SimBoard(
+            f"udpin:127.0.0.1:{port}", faults=faults, signing_key=key, require_signing=require
+        ).start()
+        link = MavlinkLink(
+            f"udpout:127.0.0.1:{port}", signing_key=bridge_key, log=tmp_path / "session.tlog"
+        )
+        builder = DiagramBuilder()
+        bridge = builder.AddSystem(RoverBridge(link))
+        command = builder.AddSystem(Command())
+        builder.Connect(command.get_output_port(), bridge.GetInputPort("command"))
+        status = LogVectorOutput(bridge.GetOutputPort("link_status"), builder, 0.25)
+        diagram = builder.Build()
+        context = diagram.CreateDefaultContext()
+        simulator = Simulator(diagram, context)
+        simulator.set_target_realtime_rate(1.0)
+        made.append((board, link))
+        return Rig(
+            board, bridge, command, simulator, lambda: status.FindLog(context).data().T, context
+        )
+
+    yield make
+    for board, link in made:
+        board.stop()
+        link.close()
+
+
+def phase(log):
+    return Phase(int(log()[-1, 7]))
+
+
+def test_handshake_mode_arming_and_setpoint_tracking(rig):
+    r = rig()
+    r.simulator.AdvanceTo(3.0)
+    assert phase(r.log) == Phase.ACTIVE
+    assert r.board.mode == ROVER_GUIDED and r.board.armed
+    assert r.board.setpoints > 10
+    pose = r.bridge.GetOutputPort("pose").Eval(r.bridge.GetMyContextFromRoot(r.context))
+    np.testing.assert_allclose(pose, r.board.state, atol=0.05)  # telemetry at 10 Hz
+    assert r.board.state[0] > 0.05  # it drove forward
+
+
+def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
+    r = rig()
+    r.simulator.AdvanceTo(3.0)
+    assert phase(r.log) == Phase.ACTIVE
+    r.board.faults.drop_rate = 1.0  # the board goes silent
+    r.simulator.AdvanceTo(8.5)
+    assert phase(r.log) == Phase.LINK_LOST and r.log()[-1, 6] == 1.0
+    lost_at = r.simulator.get_context().get_time()
+    r.board.faults.drop_rate = 0.0
+    r.board.armed = False  # it disarmed meanwhile: the bridge must not re-arm by itself
+    r.simulator.AdvanceTo(lost_at + 2.5)
+    assert r.log()[-1, 0] == 1.0  # connected again
+    assert phase(r.log) == Phase.LINK_LOST and not r.board.armed
+
+
+def test_non_finite_commands_stop_heartbeat_and_setpoints(rig):
+    r = rig()
+    r.simulator.AdvanceTo(3.0)
+    r.command.value = np.array([np.nan, 0.0])
+    r.simulator.AdvanceTo(3.2)  # let a setpoint already in flight land
+    sent = r.board.setpoints
+    r.simulator.AdvanceTo(4.5)
+    assert r.board.setpoints == sent  # nothing streamed while the controller is unhealthy
+
+
+def test_arming_denial_is_counted_and_retried(rig):
+    r = rig(faults=Faults(deny_arming=True))
+    r.simulator.AdvanceTo(3.5)
+    vehicle = r.bridge._vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
+    assert vehicle.phase == Phase.ARM and vehicle.denials >= 2 and not r.board.armed
+
+
+def test_garbage_bytes_never_crash_the_bridge(rig):
+    r = rig(faults=Faults(garbage=True))
+    r.simulator.AdvanceTo(3.0)
+    assert phase(r.log) == Phase.ACTIVE
+
+
+def test_signing_rejects_unsigned_traffic(rig):
+    key = load_signing_key(env="NO_SUCH_VARIABLE") or __import__("hashlib").sha256(b"test").digest()
+    r = rig(key=key, require=True)
+    r.simulator.AdvanceTo(2.5)
+    assert not r.board.armed  # the unsigned bridge is ignored by a board that requires signing
+    assert phase(r.log) != Phase.ACTIVE
+
+
+def test_tlog_replays_with_pymavlink(rig, tmp_path):
+    r = rig()
+    r.simulator.AdvanceTo(3.0)
+    kinds = set()
+    replay = mavutil.mavlink_connection(str(tmp_path / "session.tlog"))
+    while (message := replay.recv_match()) is not None:
+        kinds.add(message.get_type())
+    assert {
+        "HEARTBEAT",
+        "COMMAND_LONG",
+        "COMMAND_ACK",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "LOCAL_POSITION_NED",
+    } <= kinds
+
+
+def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
+    from diagrams.cli import main
+
+    assert main(["simboard", "--vehicle", "blimp"]) == 2
+    assert "unknown vehicle 'blimp'; valid: rover" in capsys.readouterr().err
+    assert main(["simboard", "--listen", "tcp:1.2.3.4:5"]) == 2
+    assert "--listen expects udp:HOST:PORT" in capsys.readouterr().err
+    assert main(["simboard", "--listen", f"udp:127.0.0.1:{next(PORTS)}", "--duration", "0.2"]) == 0
