@@ -1,4 +1,4 @@
-"""The ``modelfirst`` command line: list, run, plan, analyze, bench, simboard."""
+"""The ``modelfirst`` command line: list, run, plan, analyze, hw, simboard, bench."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 from analysis.report import to_jsonable
 from diagrams.benchmarks import benchmarks
-from diagrams.commands import analyze_command, bench_command, run_command
+from diagrams.commands import analyze_command, bench_command, hw_command, run_command
 from diagrams.registry import scenarios
 
 
@@ -84,6 +84,16 @@ def _parser():
             p.add_argument(
                 "--meshcat", action="store_true", help="serve Meshcat live (prints the URL)"
             )
+    p_hw = sub.add_parser("hw", help="run a scenario through the MAVLink bridge (real time)")
+    p_hw.add_argument("name")
+    p_hw.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
+    p_hw.add_argument(
+        "--connect", metavar="URL", help="mavutil URL (default: start the simulated board)"
+    )
+    p_hw.add_argument("--duration", type=float, help="seconds")
+    p_hw.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing passphrase file")
+    p_hw.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_hw.add_argument("--out", metavar="DIR", help="report, session.tlog and arrays.npz")
     p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
     p_board.add_argument("--vehicle", default="rover", help="rover (copter and motor come next)")
     p_board.add_argument("--listen", default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT")
@@ -119,7 +129,17 @@ def main(argv=None) -> int:
             return 0
         if args.command == "simboard":
             return _simboard(args)
-        if args.command in ("run", "plan"):
+        if args.command == "hw":
+            payload, _ = hw_command(
+                args.name,
+                args.set,
+                connect=args.connect,
+                duration=args.duration,
+                out=args.out,
+                signing_key_file=args.signing_key,
+            )
+            printer = _print_run
+        elif args.command in ("run", "plan"):
             kind = "plan" if args.command == "plan" else None
             payload, _ = run_command(
                 args.name, args.set, meshcat=args.meshcat, out=args.out, kind=kind

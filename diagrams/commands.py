@@ -5,7 +5,9 @@
 
 from __future__ import annotations
 
+import socket
 import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import matplotlib.pyplot as plt
@@ -67,7 +69,99 @@ def run_command(name, pairs=(), *, meshcat=False, out=None, kind=None):
         session.meshcat.StopRecording()
         session.meshcat.PublishRecording()
         replay = session.meshcat.StaticHtml()
+    _save_arrays(out, result.arrays)
     return _finish(payload, out, result.figures, replay)
+
+
+def _save_arrays(out, arrays):
+    if out is not None and arrays:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        np.savez(Path(out) / "arrays.npz", **arrays)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _safe_stop(url: str, signing_key=None):
+    """Zero velocity, then disarm (three times each: UDP may drop one)."""
+    from pymavlink import mavutil
+
+    from hw.link import MavlinkLink
+    from hw.simboard import BODY_VELOCITY_MASK
+
+    M = mavutil.mavlink
+    link = MavlinkLink(url, signing_key=signing_key)
+    for _ in range(3):
+        link.send(
+            "set_position_target_local_ned",
+            0,
+            1,
+            1,
+            M.MAV_FRAME_BODY_NED,
+            BODY_VELOCITY_MASK,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        link.send("command_long", 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    link.close()
+
+
+def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing_key_file=None):
+    """``modelfirst hw``: a scenario through the MAVLink bridge, in real time.
+
+    Without ``connect`` the simulated board is started on a free loopback port,
+    so every session can be rehearsed. At the end, on an error or on Ctrl-C the
+    vehicle is stopped safely (zero velocity, then disarm); the .tlog is
+    flushed message by message, so it survives an interruption.
+    """
+    from diagrams.session import HardwareLink
+    from hw.link import load_signing_key
+    from hw.simboard import SimBoard
+
+    scenario = get_scenario(name)
+    if scenario.kind != "hw":
+        valid = [s.name for s in scenarios().values() if s.kind == "hw"]
+        raise ValueError(f"scenario {name!r} is not a hardware scenario; valid: {', '.join(valid)}")
+    key = load_signing_key(signing_key_file)
+    board = None
+    if connect is None:
+        port = _free_udp_port()
+        board = SimBoard(f"udpin:127.0.0.1:{port}", signing_key=key).start()
+        connect = f"udpout:127.0.0.1:{port}"
+    tlog = str(Path(out) / "session.tlog") if out is not None else None
+    session = cli_session(meshcat=False)
+    session.hardware = HardwareLink(connect, key, tlog)
+    overrides = parse_overrides(pairs)
+    if duration is not None:
+        overrides["duration"] = str(duration)
+    try:
+        params, result = scenario.run(overrides, session=session)
+    finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped and disarmed
+        _safe_stop(connect, key)
+        if board is not None:
+            board.stop()
+    payload = {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "parameters": params,
+        "metrics": result.metrics,
+        "connection": connect,
+        "simulated_board": board is not None,
+    }
+    _save_arrays(out, result.arrays)
+    return _finish(payload, out, result.figures)
 
 
 def analyze_command(name, pairs=(), *, out=None):

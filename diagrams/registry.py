@@ -22,12 +22,14 @@ class ScenarioResult:
     """What a scenario returns: metrics (JSON numbers), figures and extra data.
 
     ``figures`` maps a caption to a matplotlib Figure; ``data`` holds any other
-    JSON-serialisable output (a path, a table).
+    JSON-serialisable output (a path, a table); ``arrays`` are logs saved as
+    ``arrays.npz`` with the report (not printed).
     """
 
     metrics: dict[str, float]
     figures: dict[str, Any] = field(default_factory=dict)
     data: dict[str, Any] = field(default_factory=dict)
+    arrays: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,15 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 
+@dataclass(frozen=True)
+class HardwareLink:
+    """Where a hardware session talks: a mavutil URL, an optional signing key, a .tlog path."""
+
+    url: str
+    signing_key: bytes | None = None
+    tlog: str | None = None
+
+
 @dataclass
 class Session:
     """Run-time services handed to a scenario.
@@ -21,6 +30,7 @@ class Session:
 
     meshcat: Meshcat | None = None
     progress_stream: TextIO | None = None
+    hardware: HardwareLink | None = None  # set by `modelfirst hw`: drive the real (or sim) board
     _last: int = field(default=-1, repr=False)
 
     def progress(self, fraction: float, label: str = "") -> None:
@@ -41,16 +51,27 @@ class Session:
         return Session()
 
     def simulate(
-        self, diagram, context, t_final: float, *, label="simulating", steps=50, accuracy=1e-6
+        self,
+        diagram,
+        context,
+        t_final: float,
+        *,
+        label="simulating",
+        steps=50,
+        accuracy=1e-6,
+        realtime: bool = False,
     ):
         """Advance a ``Simulator`` to ``t_final`` [s] in ``steps`` chunks, showing progress.
 
         The error-controlled integrator (Drake's default RK3) runs at the given
         relative ``accuracy``; a forced publish at the end lets loggers record
-        the final state.
+        the final state. ``realtime`` paces the simulation at the wall clock
+        (hardware sessions).
         """
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+        if realtime:
+            simulator.set_target_realtime_rate(1.0)
         simulator.Initialize()
         for k in range(1, steps + 1):
             simulator.AdvanceTo(t_final * k / steps)

@@ -145,3 +145,36 @@ def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
     assert main(["simboard", "--listen", "tcp:1.2.3.4:5"]) == 2
     assert "--listen expects udp:HOST:PORT" in capsys.readouterr().err
     assert main(["simboard", "--listen", f"udp:127.0.0.1:{next(PORTS)}", "--duration", "0.2"]) == 0
+
+
+def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, capsys):
+    import json
+
+    from diagrams.cli import main
+
+    assert main(["run", "rover-square", "--set", "side=0.3", "--json"]) == 0
+    simulated = json.loads(capsys.readouterr().out)["metrics"]
+    assert simulated["corners_reached"] == 4
+    out = tmp_path / "session"
+    assert (
+        main(
+            [
+                "hw",
+                "rover-square",
+                "--set",
+                "side=0.3",
+                "--duration",
+                "9",
+                "--json",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    report = json.loads(capsys.readouterr().out)
+    m = report["metrics"]
+    assert report["simulated_board"] and m["corners_reached"] == 4 and m["link_losses"] == 0
+    assert 95 < m["loop_rate_hz"] < 105
+    arrays = np.load(out / "arrays.npz")
+    assert arrays["pose"].shape[1] == 3 and (out / "session.tlog").stat().st_size > 0
