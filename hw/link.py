@@ -19,7 +19,11 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing (needed for signing)
+# MAVLink 2 framing (needed for signing): pymavlink picks v1 unless MAVLINK20 was set
+# before its first import, so switch the dialect explicitly.
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect("ardupilotmega")
 
 
 def load_signing_key(path=None, *, env: str = "MODELFIRST_MAVLINK_KEY") -> bytes | None:
@@ -64,7 +68,11 @@ class MavlinkLink:
         log=None,
     ):
         self.connection = mavutil.mavlink_connection(
-            url, source_system=source_system, source_component=source_component, autoreconnect=True
+            url,
+            source_system=source_system,
+            source_component=source_component,
+            autoreconnect=True,
+            dialect="ardupilotmega",
         )
         self.mav = self.connection.mav
         self.log = TelemetryLog(log) if log is not None else None

@@ -114,11 +114,23 @@ def test_garbage_bytes_never_crash_the_bridge(rig):
 
 
 def test_signing_rejects_unsigned_traffic(rig):
-    key = load_signing_key(env="NO_SUCH_VARIABLE") or __import__("hashlib").sha256(b"test").digest()
+    import hashlib
+
+    key = load_signing_key(env="NO_SUCH_VARIABLE") or hashlib.sha256(b"test").digest()
     r = rig(key=key, require=True)
     r.simulator.AdvanceTo(2.5)
     assert not r.board.armed  # the unsigned bridge is ignored by a board that requires signing
     assert phase(r.log) != Phase.ACTIVE
+
+
+def test_signed_bridge_is_accepted_by_a_board_that_requires_signing(rig):
+    import hashlib
+
+    key = hashlib.sha256(b"test").digest()
+    r = rig(key=key, require=True, bridge_key=key)
+    r.simulator.AdvanceTo(3.0)
+    assert phase(r.log) == Phase.ACTIVE and r.board.armed
+    assert r.log()[-1, 5] == 1.0  # signing reported on link_status
 
 
 def test_tlog_replays_with_pymavlink(rig, tmp_path):
