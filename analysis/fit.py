@@ -51,3 +51,41 @@ def fit_first_order_step(t, y, *, step_size: float, step_time: float = 0.0) -> F
         raise ValueError("too few samples between 5 % and 95 % of the final value")
     slope, _ = np.polyfit(t[rising], np.log1p(-ratio[rising]), 1)
     return FirstOrderStep(float(final / step_size), float(-1.0 / slope), float(step_time))
+
+
+@dataclass(frozen=True)
+class FirstOrderPlusDelay:
+    """``K e^{−θs} / (τ s + 1)``: gain, time constant τ [s], delay θ [s]."""
+
+    gain: float
+    time_constant: float
+    delay: float
+
+
+def fit_first_order_plus_delay(
+    t, y, *, step_size: float, step_time: float = 0.0
+) -> FirstOrderPlusDelay:
+    r"""Smith's two-point method: with :math:`t_{28}` and :math:`t_{63}` the times the
+    response reaches 28.3 % and 63.2 % of its final value after the step,
+    :math:`\tau = \tfrac32 (t_{63} - t_{28})` and :math:`\theta = t_{63} - \tau`
+    (exact for a first-order-plus-delay response)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if t.shape != y.shape or t.ndim != 1 or t.size < 3:
+        raise ValueError(f"t and y must be equal 1-D arrays; found {t.shape} and {y.shape}")
+    base = np.interp(step_time, t, y)
+    rise = y - base
+    final = rise[-1]
+    if final == 0.0:
+        raise ValueError("the response has no final value to fit")
+
+    def crossing(fraction):
+        level = fraction * abs(final)
+        after = np.flatnonzero((t >= step_time) & (np.abs(rise) >= level))
+        if after.size == 0 or after[0] == 0:
+            raise ValueError(f"the response never reaches {fraction:.1%} of its final value")
+        k = after[0]
+        return float(np.interp(level, np.abs(rise[k - 1 : k + 1]), t[k - 1 : k + 1]))
+
+    t28, t63 = crossing(1 - np.exp(-1 / 3)), crossing(1 - np.exp(-1))
+    tau = 1.5 * (t63 - t28)
+    return FirstOrderPlusDelay(float(final / step_size), tau, float(t63 - step_time - tau))

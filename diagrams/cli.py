@@ -47,14 +47,15 @@ def _print_bench(payload):
 
 
 def _simboard(args) -> int:
-    from hw.simboard import SimBoard
+    from hw.simboard import MotorBoard, SimBoard
 
-    if args.vehicle != "rover":
-        raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: rover")
+    boards = {"rover": SimBoard, "motor": MotorBoard}
+    if args.vehicle not in boards:
+        raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: {', '.join(boards)}")
     scheme, _, address = args.listen.partition(":")
     if scheme != "udp" or not address:
         raise ValueError(f"--listen expects udp:HOST:PORT; found {args.listen!r}")
-    board = SimBoard(f"udpin:{address}")
+    board = boards[args.vehicle](f"udpin:{address}")
     print(f"simulated {args.vehicle} listening on {address} (Ctrl-C to stop)", file=sys.stderr)
     try:
         board.serve(args.duration)
@@ -95,7 +96,7 @@ def _parser():
     p_hw.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_hw.add_argument("--out", metavar="DIR", help="report, session.tlog and arrays.npz")
     p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
-    p_board.add_argument("--vehicle", default="rover", help="rover (copter and motor come next)")
+    p_board.add_argument("--vehicle", default="rover", help="rover or motor (copter comes next)")
     p_board.add_argument("--listen", default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT")
     p_board.add_argument(
         "--duration", type=float, default=None, help="seconds (default: until Ctrl-C)"

@@ -126,9 +126,9 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
     vehicle is stopped safely (zero velocity, then disarm); the .tlog is
     flushed message by message, so it survives an interruption.
     """
+    from diagrams.scenarios.hardware import BOARDS
     from diagrams.session import HardwareLink
     from hw.link import load_signing_key
-    from hw.simboard import SimBoard
 
     scenario = get_scenario(name)
     if scenario.kind != "hw":
@@ -138,7 +138,7 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
     board = None
     if connect is None:
         port = _free_udp_port()
-        board = SimBoard(f"udpin:127.0.0.1:{port}", signing_key=key).start()
+        board = BOARDS[name](f"udpin:127.0.0.1:{port}", signing_key=key).start()
         connect = f"udpout:127.0.0.1:{port}"
     tlog = str(Path(out) / "session.tlog") if out is not None else None
     session = cli_session(meshcat=False)

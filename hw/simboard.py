@@ -27,7 +27,7 @@ from pymavlink import mavutil
 
 from hw.link import MavlinkLink
 from systems.estimators.kalman import rk4_step
-from systems.plants import Unicycle
+from systems.plants import DcMotor, Unicycle
 
 M = mavutil.mavlink
 ROVER_GUIDED = 15
@@ -56,6 +56,9 @@ class Faults:
 
 class SimBoard:
     """A rover board on ``url`` (e.g. ``udpin:127.0.0.1:14560``), stepped in real time."""
+
+    mav_type = M.MAV_TYPE_GROUND_ROVER
+    telemetry_period = 0.1
 
     def __init__(
         self,
@@ -86,6 +89,7 @@ class SimBoard:
         self._next_heartbeat = 0.0
         self._next_telemetry = 0.0
         self.setpoints = 0
+        self.applied = np.zeros(2)
         self._stop = threading.Event()
         self._thread = None
 
@@ -121,11 +125,32 @@ class SimBoard:
                 self._ack(message.command, M.MAV_RESULT_UNSUPPORTED)
         elif kind == "SET_MODE":
             self.mode = int(message.custom_mode)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+        else:
+            self._setpoint(message, now)
+
+    # --- the rover (a subclass overrides these three for another vehicle) ---------------
+
+    def _setpoint(self, message, now):
+        if message.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
             if message.coordinate_frame == M.MAV_FRAME_BODY_NED and self.mode == ROVER_GUIDED:
                 self.command = np.array([message.vx, -message.yaw_rate])  # NED yaw rate is CW
                 self.last_setpoint = now
                 self.setpoints += 1
+
+    def _integrate(self, dt, now):
+        fresh = now - self.last_setpoint <= GUIDED_TIMEOUT
+        u = self.command if (self.armed and self.mode == ROVER_GUIDED and fresh) else np.zeros(2)
+        self.applied = u
+        if dt > 0:
+            self.state = rk4_step(self.robot, self.state, u, dt, max(1, int(dt / 0.005)))
+
+    def _telemetry(self, now):
+        ms = int(now * 1e3) & 0xFFFFFFFF
+        x, y, theta = self.state
+        v = self.applied[0]
+        self._send("local_position_ned", ms, x, -y, 0.0, v * np.cos(theta), -v * np.sin(theta), 0.0)
+        self._send("attitude", ms, 0.0, 0.0, -theta, 0.0, 0.0, -self.applied[1])
+        self._send("sys_status", 0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def step(self, now: float | None = None):
         """Process messages, advance the plant to ``now`` [s], send what is due."""
@@ -134,40 +159,16 @@ class SimBoard:
             self._handle(message, now)
         dt = 0.0 if self._clock is None else now - self._clock
         self._clock = now
-        fresh = now - self.last_setpoint <= GUIDED_TIMEOUT
-        u = self.command if (self.armed and self.mode == ROVER_GUIDED and fresh) else np.zeros(2)
-        if dt > 0:
-            self.state = rk4_step(self.robot, self.state, u, dt, max(1, int(dt / 0.005)))
+        self._integrate(dt, now)
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
-            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-                M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
-            )
-            self._send(
-                "heartbeat",
-                M.MAV_TYPE_GROUND_ROVER,
-                M.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                base,
-                self.mode,
-                M.MAV_STATE_ACTIVE,
-            )
+            armed = M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
+            autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+            self._send("heartbeat", self.mav_type, autopilot, base, self.mode, M.MAV_STATE_ACTIVE)
         if now >= self._next_telemetry and not self.faults.frozen:
-            self._next_telemetry = now + 0.1
-            ms = int(now * 1e3) & 0xFFFFFFFF
-            x, y, theta = self.state
-            v = self.robot.command_from_wheel_speeds(self.robot.wheel_speeds_from_command(u))
-            self._send(
-                "local_position_ned",
-                ms,
-                x,
-                -y,
-                0.0,
-                v[0] * np.cos(theta),
-                -v[0] * np.sin(theta),
-                0.0,
-            )
-            self._send("attitude", ms, 0.0, 0.0, -theta, 0.0, 0.0, -u[1])
-            self._send("sys_status", 0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
+            self._next_telemetry = now + self.telemetry_period
+            self._telemetry(now)
 
     # --- running ------------------------------------------------------------------
 
@@ -189,3 +190,61 @@ class SimBoard:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self.link.close()
+
+
+class MotorBoard(SimBoard):
+    """A motor board: :class:`~systems.plants.DcMotor` behind a transport delay.
+
+    Takes SET_ACTUATOR_CONTROL_TARGET (group 0, ``controls[0]`` × 12 V), applies
+    it ``delay`` [s] later (the board's own latency, what identification should
+    find), drops to 0 V when no command came for 0.5 s or when disarmed, and
+    reports the speed as NAMED_VALUE_FLOAT ``"omega"`` [rad/s] at 100 Hz.
+    Arming needs no mode.
+    """
+
+    mav_type = M.MAV_TYPE_GENERIC
+    telemetry_period = 0.01
+    u_max = 12.0
+    timeout = 0.5
+
+    def __init__(self, url: str, *, motor=None, delay: float = 0.02, **kwargs):
+        super().__init__(url, **kwargs)
+        self.motor = motor or DcMotor()
+        self.delay = float(delay)
+        self.state = np.zeros(1)
+        self.mode = 0
+        self._queue: list[tuple[float, float]] = []
+
+    def _handle(self, message, now):
+        if (
+            message.get_type() == "COMMAND_LONG"
+            and message.command == M.MAV_CMD_COMPONENT_ARM_DISARM
+        ):
+            self.armed = message.param1 == 1
+            self._ack(
+                message.command,
+                M.MAV_RESULT_DENIED if self.faults.deny_arming else M.MAV_RESULT_ACCEPTED,
+            )
+            if self.faults.deny_arming:
+                self.armed = False
+            return
+        super()._handle(message, now)
+
+    def _setpoint(self, message, now):
+        if message.get_type() == "SET_ACTUATOR_CONTROL_TARGET" and message.group_mlx == 0:
+            self._queue.append((now + self.delay, float(message.controls[0]) * self.u_max))
+            self.last_setpoint = now
+            self.setpoints += 1
+
+    def _integrate(self, dt, now):
+        while len(self._queue) > 1 and self._queue[1][0] <= now:
+            self._queue.pop(0)
+        voltage = self._queue[0][1] if self._queue and self._queue[0][0] <= now else 0.0
+        if not self.armed or now - self.last_setpoint > self.timeout:
+            voltage = 0.0
+        self.applied = np.array([voltage])
+        if dt > 0:
+            self.state = rk4_step(self.motor, self.state, self.applied, dt, max(1, int(dt / 0.002)))
+
+    def _telemetry(self, now):
+        self._send("named_value_float", int(now * 1e3) & 0xFFFFFFFF, b"omega", float(self.state[0]))

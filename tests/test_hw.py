@@ -153,7 +153,7 @@ def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
     from diagrams.cli import main
 
     assert main(["simboard", "--vehicle", "blimp"]) == 2
-    assert "unknown vehicle 'blimp'; valid: rover" in capsys.readouterr().err
+    assert "unknown vehicle 'blimp'; valid: rover, motor" in capsys.readouterr().err
     assert main(["simboard", "--listen", "tcp:1.2.3.4:5"]) == 2
     assert "--listen expects udp:HOST:PORT" in capsys.readouterr().err
     assert main(["simboard", "--listen", f"udp:127.0.0.1:{next(PORTS)}", "--duration", "0.2"]) == 0
@@ -190,3 +190,30 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
     assert 95 < m["loop_rate_hz"] < 105
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[1] == 3 and (out / "session.tlog").stat().st_size > 0
+
+
+def test_motor_identification_and_speed_loop_through_the_board(capsys):
+    import json
+
+    from diagrams.cli import main
+
+    assert main(["hw", "motor-identify", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)["metrics"]
+    # DcMotor(a = 5, b = 10) behind a 20 ms board delay, sampled at 100 Hz over UDP.
+    assert m["gain"] == pytest.approx(2.0, rel=0.02)
+    assert m["time_constant_s"] == pytest.approx(0.2, rel=0.05)
+    assert 0.015 < m["delay_s"] < 0.06
+    assert main(["hw", "motor-speed-control", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)["metrics"]
+    assert abs(m["static_error_ratio"]) < 1e-3 and m["overshoot_percent"] < 5.0
+
+
+def test_first_order_plus_delay_fit_is_exact_on_its_model():
+    from analysis.fit import fit_first_order_plus_delay
+
+    t = np.linspace(0, 3, 30001)
+    y = np.where(t > 1.05, 2.0 * (1 - np.exp(-(t - 1.05) / 0.2)), 0.0)
+    model = fit_first_order_plus_delay(t, y, step_size=1.0, step_time=1.0)
+    assert (model.gain, model.time_constant, model.delay) == pytest.approx(
+        (2.0, 0.2, 0.05), rel=1e-3
+    )

@@ -6,15 +6,20 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
+from analysis.fit import fit_first_order_plus_delay
+from analysis.response import step_metrics
 from diagrams.builders import LOG_PERIOD
 from diagrams.registry import ScenarioResult, register
-from hw.bridge import RoverBridge
+from hw.bridge import MotorBridge, RoverBridge
 from hw.link import MavlinkLink
 from hw.probe import WallClockProbe, jitter_stats
+from hw.simboard import MotorBoard, SimBoard
+from systems.controllers import DiscretePid, PidConfig
 from systems.controllers.waypoints import WaypointFollower
-from systems.plants import Plant, Unicycle
+from systems.plants import DcMotor, Plant, Unicycle
 
 
 @register(
@@ -93,3 +98,146 @@ def rover_square(p, session):
         arrays["link_status"] = link_status
         arrays["loop_stamps"] = np.asarray(stamps)
     return ScenarioResult(metrics, figures, arrays=arrays)
+
+
+def _motor_vehicle(builder, session, stamps):
+    """The DcMotor plant, or (``modelfirst hw``) the motor board through its bridge."""
+    if session.hardware is None:
+        vehicle = builder.AddSystem(Plant(DcMotor()))
+        return vehicle, vehicle.get_input_port(), None
+    hw = session.hardware
+    link = MavlinkLink(hw.url, signing_key=hw.signing_key, log=hw.tlog)
+    vehicle = builder.AddSystem(MotorBridge(link, setpoint_rate=100.0))
+    builder.AddSystem(WallClockProbe(stamps, period=0.01))
+    return vehicle, vehicle.GetInputPort("control"), vehicle.GetOutputPort("link_status")
+
+
+def _timing(session, stamps, metrics, figures, arrays):
+    if session.hardware is None:
+        return
+    metrics.update(jitter_stats(stamps, 0.01))
+    arrays["loop_stamps"] = np.asarray(stamps)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(np.diff(stamps) * 1e3, bins=50)
+    ax.set(xlabel="loop period [ms]", ylabel="count", title="100 Hz loop timing (wall clock)")
+    figures["Timing histogram"] = fig
+
+
+@register(
+    "motor-identify",
+    description=(
+        "Step the motor (board) and fit a first-order-plus-delay model — gain, time constant, "
+        "delay — from the logged speed (Smith's two-point method)."
+    ),
+    metrics=("gain", "time_constant_s", "delay_s"),
+    kind="hw",
+    duration=3.5,
+    voltage=6.0,
+    step_time=1.5,  # after the bridge has armed the board (about 1 s)
+)
+def motor_identify(p, session):
+    builder = DiagramBuilder()
+    stamps: list = []
+    vehicle, vehicle_input, _ = _motor_vehicle(builder, session, stamps)
+    profile = PiecewisePolynomial.ZeroOrderHold(
+        [0.0, p.step_time, p.duration + 1.0], [[0.0, p.voltage, p.voltage]]
+    )
+    source = builder.AddSystem(TrajectorySource(profile))
+    builder.Connect(source.get_output_port(), vehicle_input)
+    speed = LogVectorOutput(vehicle.GetOutputPort("state"), builder, 0.005)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    session.simulate(
+        diagram, context, p.duration, label="motor-identify", realtime=session.hardware is not None
+    )
+    log = speed.FindLog(context)
+    t, omega = log.sample_times(), log.data()[0]
+    model = fit_first_order_plus_delay(t, omega, step_size=p.voltage, step_time=p.step_time)
+    metrics = {"gain": model.gain, "time_constant_s": model.time_constant, "delay_s": model.delay}
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(t, omega, label="measured ω")
+    fitted = np.where(
+        t > p.step_time + model.delay,
+        model.gain
+        * p.voltage
+        * (1 - np.exp(-(t - p.step_time - model.delay) / model.time_constant)),
+        0.0,
+    )
+    ax.plot(
+        t,
+        fitted,
+        "--",
+        label=f"K = {model.gain:.3f}, τ = {model.time_constant:.3f} s, θ = {model.delay:.3f} s",
+    )
+    ax.set(xlabel="t [s]", ylabel="ω [rad/s]", title="Step and fitted FOPDT model")
+    ax.legend()
+    figures, arrays = {"Identification": fig}, {"t": t, "omega": omega}
+    _timing(session, stamps, metrics, figures, arrays)
+    return ScenarioResult(metrics, figures, arrays=arrays)
+
+
+@register(
+    "motor-speed-control",
+    description=(
+        "A PI speed loop designed from the identified model (IMC tuning: Kp = τ/(K(λ + θ)), "
+        "Ki = Kp/τ) at 100 Hz, against the motor (board)."
+    ),
+    metrics=("kp", "ki", "overshoot_percent", "settling_time_s", "static_error_ratio"),
+    kind="hw",
+    duration=4.0,
+    reference=10.0,
+    step_time=1.5,
+    gain=2.0,
+    time_constant=0.2,
+    delay=0.03,
+    closed_loop_time_constant=0.1,
+)
+def motor_speed_control(p, session):
+    kp = p.time_constant / (p.gain * (p.closed_loop_time_constant + p.delay))
+    ki = kp / p.time_constant
+    builder = DiagramBuilder()
+    stamps: list = []
+    vehicle, vehicle_input, _ = _motor_vehicle(builder, session, stamps)
+    pid = builder.AddSystem(
+        DiscretePid(PidConfig(kp=kp, ki=ki, u_min=-12.0, u_max=12.0), period=0.01)
+    )
+    profile = PiecewisePolynomial.ZeroOrderHold(
+        [0.0, p.step_time, p.duration + 1.0], [[0.0, p.reference, p.reference]]
+    )
+    source = builder.AddSystem(TrajectorySource(profile))
+    builder.Connect(source.get_output_port(), pid.GetInputPort("reference"))
+    builder.Connect(vehicle.GetOutputPort("state"), pid.GetInputPort("measurement"))
+    builder.Connect(pid.GetOutputPort("control"), vehicle_input)
+    speed = LogVectorOutput(vehicle.GetOutputPort("state"), builder, 0.005)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    session.simulate(
+        diagram,
+        context,
+        p.duration,
+        label="motor-speed-control",
+        realtime=session.hardware is not None,
+    )
+    log = speed.FindLog(context)
+    t, omega = log.sample_times(), log.data()[0]
+    after = t >= p.step_time
+    response = step_metrics(t[after] - p.step_time, omega[after], p.reference)
+    metrics = {
+        "kp": kp,
+        "ki": ki,
+        "overshoot_percent": response.overshoot_percent,
+        "settling_time_s": response.settling_time_s,
+        "static_error_ratio": response.static_error_ratio,
+    }
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(t, omega, label="ω")
+    ax.axhline(p.reference, color="k", ls=":", label="reference")
+    ax.set(xlabel="t [s]", ylabel="ω [rad/s]", title=f"PI: Kp = {kp:.3f}, Ki = {ki:.3f}")
+    ax.legend()
+    figures, arrays = {"Speed loop": fig}, {"t": t, "omega": omega}
+    _timing(session, stamps, metrics, figures, arrays)
+    return ScenarioResult(metrics, figures, arrays=arrays)
+
+
+BOARDS = {"rover-square": SimBoard, "motor-identify": MotorBoard, "motor-speed-control": MotorBoard}
+"""The simulated board a rehearsal (``modelfirst hw`` without ``--connect``) starts."""
