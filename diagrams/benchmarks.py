@@ -424,3 +424,91 @@ def bench_mpc(session: Session) -> dict:
         )
         session.progress((k + 1) / len(horizons), "bench mpc")
     return {"benchmark": "mpc", "rows": rows}
+
+
+@benchmark("hw")
+def bench_hw(session: Session) -> dict:
+    """The bridge's own cost per step (receive + setpoint) with the simulated board
+    streaming, the 100 Hz loop's period jitter in a real-time run, and the pymavlink
+    round trip on loopback measured in the same run."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from diagrams.commands import _free_udp_port
+    from hw.bridge import RoverBridge
+    from hw.link import MavlinkLink
+    from hw.probe import WallClockProbe, jitter_stats
+    from hw.simboard import SimBoard
+
+    # 1. pymavlink round trip: a heartbeat out, a COMMAND_ACK back, 1 kHz pacing.
+    port = _free_udp_port()
+    echo = MavlinkLink(f"udpin:127.0.0.1:{port}", source_system=1)
+    client = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    trips = []
+    for k in range(600):
+        start = time.perf_counter()
+        client.send("heartbeat", 6, 8, 0, 0, 4)
+        while not echo.poll():
+            pass
+        echo.send("command_ack", 0, 0)
+        while not client.poll():
+            pass
+        trips.append(time.perf_counter() - start)
+        while time.perf_counter() - start < 1e-3:
+            pass
+        if k % 100 == 0:
+            session.progress(0.3 * k / 600, "bench hw")
+    echo.close()
+    client.close()
+
+    # 2. The bridge's cost per 100 Hz step against a streaming board, timed inside
+    #    the real-time Simulator (receive update + setpoint publish).
+    receive_costs, send_costs = [], []
+
+    class TimedBridge(RoverBridge):
+        def _receive(self, context, state):
+            start = time.perf_counter()
+            super()._receive(context, state)
+            receive_costs.append(time.perf_counter() - start)
+
+        def _send_setpoint(self, context):
+            start = time.perf_counter()
+            super()._send_setpoint(context)
+            send_costs.append(time.perf_counter() - start)
+
+    port = _free_udp_port()
+    board = SimBoard(f"udpin:127.0.0.1:{port}").start()
+    bridge = TimedBridge(MavlinkLink(f"udpout:127.0.0.1:{port}"), setpoint_rate=100.0)
+    builder = DiagramBuilder()
+    builder.AddSystem(bridge)
+    command = builder.AddSystem(ConstantVectorSource([0.2, 0.1]))
+    builder.Connect(command.get_output_port(), bridge.GetInputPort("command"))
+    stamps: list = []
+    builder.AddSystem(WallClockProbe(stamps, period=0.01))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    simulator = Simulator(diagram, context)
+    simulator.set_target_realtime_rate(1.0)
+    simulator.AdvanceTo(6.0)
+    session.progress(1.0, "bench hw")
+    steady = slice(300, None)  # after the handshake (3 s at 100 Hz)
+    costs = np.array(receive_costs[steady]) + np.array(
+        send_costs[steady][: len(receive_costs[steady])]
+    )
+    board.stop()
+    bridge.link.close()
+    jitter = jitter_stats(stamps[300:], 0.01)
+    return {
+        "benchmark": "hw",
+        "rows": [
+            {
+                "case": "rover bridge, 100 Hz, simulated board on loopback",
+                "bridge_step_median_us": float(np.median(costs) * 1e6),
+                "bridge_step_p99_us": float(np.percentile(costs, 99) * 1e6),
+                **jitter,
+                "baseline": "pymavlink round trip on loopback (heartbeat → ack), 1 kHz",
+                "round_trip_median_us": float(np.median(trips) * 1e6),
+                "round_trip_p99_us": float(np.percentile(trips, 99) * 1e6),
+            }
+        ],
+    }

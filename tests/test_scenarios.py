@@ -143,7 +143,9 @@ def test_unknown_scenario_and_parameter_list_valid_names(capsys):
 
 def test_unknown_benchmark_lists_valid_names(capsys):
     assert main(["bench", "planets"]) == 2
-    assert "unknown benchmark 'planets'; valid: mpc, planners, plants" in capsys.readouterr().err
+    assert (
+        "unknown benchmark 'planets'; valid: hw, mpc, planners, plants" in capsys.readouterr().err
+    )
 
 
 def test_bad_parameter_values_surface_as_errors(capsys):
