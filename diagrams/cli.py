@@ -55,7 +55,12 @@ def _simboard(args) -> int:
     scheme, _, address = args.listen.partition(":")
     if scheme != "udp" or not address:
         raise ValueError(f"--listen expects udp:HOST:PORT; found {args.listen!r}")
-    board = boards[args.vehicle](f"udpin:{address}")
+    from hw.link import load_signing_key
+
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    board = boards[args.vehicle](
+        f"udpin:{address}", signing_key=key, require_signing=key is not None
+    )
     print(f"simulated {args.vehicle} listening on {address} (Ctrl-C to stop)", file=sys.stderr)
     try:
         board.serve(args.duration)
@@ -98,6 +103,9 @@ def _parser():
     p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
     p_board.add_argument("--vehicle", default="rover", help="rover or motor (copter comes next)")
     p_board.add_argument("--listen", default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT")
+    p_board.add_argument(
+        "--signing-key", metavar="FILE", help="require MAVLink 2 signing with this key"
+    )
     p_board.add_argument(
         "--duration", type=float, default=None, help="seconds (default: until Ctrl-C)"
     )

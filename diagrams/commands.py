@@ -6,7 +6,9 @@
 from __future__ import annotations
 
 import socket
+import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -118,11 +120,30 @@ def _safe_stop(url: str, signing_key=None):
     link.close()
 
 
+def _wait_for_heartbeat(url: str, key, timeout: float = 30.0):
+    """Block until the board at ``url`` answers (a process takes a second or two to start)."""
+    from hw.link import MavlinkLink
+
+    link = MavlinkLink(url, signing_key=key)
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            link.send("heartbeat", 6, 8, 0, 0, 4)
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end:
+                if any(m.get_type() == "HEARTBEAT" for m in link.poll()):
+                    return
+        raise RuntimeError(f"no heartbeat from the simulated board at {url} within {timeout} s")
+    finally:
+        link.close()
+
+
 def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing_key_file=None):
     """``modelfirst hw``: a scenario through the MAVLink bridge, in real time.
 
-    Without ``connect`` the simulated board is started on a free loopback port,
-    so every session can be rehearsed. At the end, on an error or on Ctrl-C the
+    Without ``connect`` the simulated board is started as its own process
+    (``modelfirst simboard``) on a free loopback port, so every session can be
+    rehearsed with the timing of a real link. At the end, on an error or on Ctrl-C the
     vehicle is stopped safely (zero velocity, then disarm); the .tlog is
     flushed message by message, so it survives an interruption.
     """
@@ -136,10 +157,23 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
         raise ValueError(f"scenario {name!r} is not a hardware scenario; valid: {', '.join(valid)}")
     key = load_signing_key(signing_key_file)
     board = None
-    if connect is None:
+    if connect is None:  # rehearse: the simulated board in its own process
         port = _free_udp_port()
-        board = BOARDS[name](f"udpin:127.0.0.1:{port}", signing_key=key).start()
+        command = [
+            sys.executable,
+            "-m",
+            "diagrams.cli",
+            "simboard",
+            "--vehicle",
+            BOARDS[name],
+            "--listen",
+            f"udp:127.0.0.1:{port}",
+        ]
+        if signing_key_file is not None:
+            command += ["--signing-key", str(signing_key_file)]
+        board = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         connect = f"udpout:127.0.0.1:{port}"
+        _wait_for_heartbeat(connect, key)
     tlog = str(Path(out) / "session.tlog") if out is not None else None
     session = cli_session(meshcat=False)
     session.hardware = HardwareLink(connect, key, tlog)
@@ -151,7 +185,8 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped and disarmed
         _safe_stop(connect, key)
         if board is not None:
-            board.stop()
+            board.terminate()
+            board.wait(timeout=10)
     payload = {
         "scenario": scenario.name,
         "description": scenario.description,

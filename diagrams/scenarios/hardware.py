@@ -16,7 +16,6 @@ from diagrams.registry import ScenarioResult, register
 from hw.bridge import MotorBridge, RoverBridge
 from hw.link import MavlinkLink
 from hw.probe import WallClockProbe, jitter_stats
-from hw.simboard import MotorBoard, SimBoard
 from systems.controllers import DiscretePid, PidConfig
 from systems.controllers.waypoints import WaypointFollower
 from systems.plants import DcMotor, Plant, Unicycle
@@ -239,5 +238,5 @@ def motor_speed_control(p, session):
     return ScenarioResult(metrics, figures, arrays=arrays)
 
 
-BOARDS = {"rover-square": SimBoard, "motor-identify": MotorBoard, "motor-speed-control": MotorBoard}
-"""The simulated board a rehearsal (``modelfirst hw`` without ``--connect``) starts."""
+BOARDS = {"rover-square": "rover", "motor-identify": "motor", "motor-speed-control": "motor"}
+"""The simulated board (``modelfirst simboard --vehicle``) a rehearsal starts."""
