@@ -122,6 +122,32 @@ def _timing(session, stamps, metrics, figures, arrays):
     figures["Timing histogram"] = fig
 
 
+def _motor_step(p, session, level, controller=None):
+    """A step of ``level`` at ``p.step_time``: straight to the motor (board), or as the
+    reference of ``controller``. Returns (t, ω, wall-clock loop stamps)."""
+    builder = DiagramBuilder()
+    stamps: list = []
+    vehicle, vehicle_input, _ = _motor_vehicle(builder, session, stamps)
+    profile = PiecewisePolynomial.ZeroOrderHold(
+        [0.0, p.step_time, p.duration + 1.0], [[0.0, level, level]]
+    )
+    source = builder.AddSystem(TrajectorySource(profile))
+    if controller is None:
+        builder.Connect(source.get_output_port(), vehicle_input)
+    else:
+        block = builder.AddSystem(controller)
+        builder.Connect(source.get_output_port(), block.GetInputPort("reference"))
+        builder.Connect(vehicle.GetOutputPort("state"), block.GetInputPort("measurement"))
+        builder.Connect(block.GetOutputPort("control"), vehicle_input)
+    speed = LogVectorOutput(vehicle.GetOutputPort("state"), builder, 0.005)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    realtime = session.hardware is not None
+    session.simulate(diagram, context, p.duration, label="motor", realtime=realtime)
+    log = speed.FindLog(context)
+    return log.sample_times(), log.data()[0], stamps
+
+
 @register(
     "motor-identify",
     description=(
@@ -135,22 +161,7 @@ def _timing(session, stamps, metrics, figures, arrays):
     step_time=1.5,  # after the bridge has armed the board (about 1 s)
 )
 def motor_identify(p, session):
-    builder = DiagramBuilder()
-    stamps: list = []
-    vehicle, vehicle_input, _ = _motor_vehicle(builder, session, stamps)
-    profile = PiecewisePolynomial.ZeroOrderHold(
-        [0.0, p.step_time, p.duration + 1.0], [[0.0, p.voltage, p.voltage]]
-    )
-    source = builder.AddSystem(TrajectorySource(profile))
-    builder.Connect(source.get_output_port(), vehicle_input)
-    speed = LogVectorOutput(vehicle.GetOutputPort("state"), builder, 0.005)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    session.simulate(
-        diagram, context, p.duration, label="motor-identify", realtime=session.hardware is not None
-    )
-    log = speed.FindLog(context)
-    t, omega = log.sample_times(), log.data()[0]
+    t, omega, stamps = _motor_step(p, session, p.voltage)
     model = fit_first_order_plus_delay(t, omega, step_size=p.voltage, step_time=p.step_time)
     metrics = {"gain": model.gain, "time_constant_s": model.time_constant, "delay_s": model.delay}
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -194,31 +205,8 @@ def motor_identify(p, session):
 def motor_speed_control(p, session):
     kp = p.time_constant / (p.gain * (p.closed_loop_time_constant + p.delay))
     ki = kp / p.time_constant
-    builder = DiagramBuilder()
-    stamps: list = []
-    vehicle, vehicle_input, _ = _motor_vehicle(builder, session, stamps)
-    pid = builder.AddSystem(
-        DiscretePid(PidConfig(kp=kp, ki=ki, u_min=-12.0, u_max=12.0), period=0.01)
-    )
-    profile = PiecewisePolynomial.ZeroOrderHold(
-        [0.0, p.step_time, p.duration + 1.0], [[0.0, p.reference, p.reference]]
-    )
-    source = builder.AddSystem(TrajectorySource(profile))
-    builder.Connect(source.get_output_port(), pid.GetInputPort("reference"))
-    builder.Connect(vehicle.GetOutputPort("state"), pid.GetInputPort("measurement"))
-    builder.Connect(pid.GetOutputPort("control"), vehicle_input)
-    speed = LogVectorOutput(vehicle.GetOutputPort("state"), builder, 0.005)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    session.simulate(
-        diagram,
-        context,
-        p.duration,
-        label="motor-speed-control",
-        realtime=session.hardware is not None,
-    )
-    log = speed.FindLog(context)
-    t, omega = log.sample_times(), log.data()[0]
+    pid = DiscretePid(PidConfig(kp=kp, ki=ki, u_min=-12.0, u_max=12.0), period=0.01)
+    t, omega, stamps = _motor_step(p, session, p.reference, controller=pid)
     after = t >= p.step_time
     response = step_metrics(t[after] - p.step_time, omega[after], p.reference)
     metrics = {
