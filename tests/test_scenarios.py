@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from diagrams.cli import main
-from diagrams.registry import get_scenario, scenarios
+from diagrams.registry import get_scenario
 
 FOUNDATION = {
     "odometry-uncertainty",
@@ -33,11 +33,6 @@ def test_list_json_names_every_scenario(capsys):
     table = json.loads(capsys.readouterr().out)
     assert FOUNDATION <= {row["name"] for row in table}
     assert all(row["description"] and row["metrics"] for row in table)
-
-
-def test_every_scenario_reports_its_declared_metrics():
-    for scenario in scenarios().values():
-        assert scenario.metrics, scenario.name
 
 
 def test_odometry_uncertainty_against_the_random_walk_closed_form(capsys):

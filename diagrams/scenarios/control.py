@@ -509,6 +509,10 @@ def cartpole_lqr(p, session):
 # --- challenge ★★ (2, 3): Kalman vs raw derivative, and the critical delay ----------
 
 
+# The discrete LQR of the upright pendulum shared by pendulum-kalman and delay-instability.
+PENDULUM_LQR = dict(period=1.0 / 128.0, q_theta=10.0, q_theta_dot=1.0, r=0.1)
+
+
 def _pendulum_design(p):
     pendulum = Pendulum()
     eq = pendulum.upright()
@@ -580,15 +584,12 @@ def _pendulum_run(p, session, estimator, seed):
     ),
     duration=5.0,
     loop=_pendulum_loop,
-    period=1.0 / 128.0,
     sigma=0.01,
     theta0=0.1,
     u_max=30.0,
-    q_theta=10.0,
-    q_theta_dot=1.0,
-    r=0.1,
     process_noise=1e-4,
     seed=0,
+    **PENDULUM_LQR,
 )
 def pendulum_kalman(p, session):
     pendulum, eq, *_ = _pendulum_design(p)
@@ -687,12 +688,9 @@ def _unstable_with_delay(p, steps, session):
     metrics=("critical_delay_s", "critical_delay_steps", "critical_delay_sim_s", "period_s"),
     duration=6.0,
     loop=_delay_loop,
-    period=1.0 / 128.0,
-    q_theta=10.0,
-    q_theta_dot=1.0,
-    r=0.1,
     theta0=0.02,
     max_steps=60,
+    **PENDULUM_LQR,
 )
 def delay_instability(p, session):
     loop = LinearLoop.from_spec(_delay_loop(p))
