@@ -438,7 +438,7 @@ def bench_hw(session: Session) -> dict:
     from hw.bridge import RoverBridge
     from hw.link import MavlinkLink
     from hw.probe import WallClockProbe, jitter_stats
-    from hw.simboard import SimBoard
+    from hw.simboard import RoverBoard
 
     # 1. pymavlink round trip: a heartbeat out, a COMMAND_ACK back, 1 kHz pacing.
     port = _free_udp_port()
@@ -477,7 +477,7 @@ def bench_hw(session: Session) -> dict:
             send_costs.append(time.perf_counter() - start)
 
     port = _free_udp_port()
-    board = SimBoard(f"udpin:127.0.0.1:{port}").start()
+    board = RoverBoard(f"udpin:127.0.0.1:{port}").start()
     bridge = TimedBridge(MavlinkLink(f"udpout:127.0.0.1:{port}"), setpoint_rate=100.0)
     builder = DiagramBuilder()
     builder.AddSystem(bridge)

@@ -47,19 +47,18 @@ def _print_bench(payload):
 
 
 def _simboard(args) -> int:
-    from hw.simboard import MotorBoard, SimBoard
+    from hw.link import load_signing_key
+    from hw.simboard import BOARDS
 
-    boards = {"rover": SimBoard, "motor": MotorBoard}
-    if args.vehicle not in boards:
-        raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: {', '.join(boards)}")
+    if args.vehicle not in BOARDS:
+        raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: {', '.join(BOARDS)}")
     scheme, _, address = args.listen.partition(":")
     if scheme != "udp" or not address:
         raise ValueError(f"--listen expects udp:HOST:PORT; found {args.listen!r}")
-    from hw.link import load_signing_key
-
     key = load_signing_key(args.signing_key) if args.signing_key else None
-    board = boards[args.vehicle](
-        f"udpin:{address}", signing_key=key, require_signing=key is not None
+    options = {"autopilot": args.autopilot} if args.vehicle == "copter" else {}
+    board = BOARDS[args.vehicle](
+        f"udpin:{address}", signing_key=key, require_signing=key is not None, **options
     )
     print(f"simulated {args.vehicle} listening on {address} (Ctrl-C to stop)", file=sys.stderr)
     try:
@@ -101,7 +100,10 @@ def _parser():
     p_hw.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_hw.add_argument("--out", metavar="DIR", help="report, session.tlog and arrays.npz")
     p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
-    p_board.add_argument("--vehicle", default="rover", help="rover or motor (copter comes next)")
+    p_board.add_argument("--vehicle", default="rover", help="rover, copter or motor")
+    p_board.add_argument(
+        "--autopilot", default="ardupilot", help="copter only: ardupilot (GUIDED) or px4"
+    )
     p_board.add_argument("--listen", default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT")
     p_board.add_argument(
         "--signing-key", metavar="FILE", help="require MAVLink 2 signing with this key"

@@ -8,6 +8,7 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -87,36 +88,15 @@ def _free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
-def _safe_stop(url: str, signing_key=None):
-    """Zero velocity, then disarm (three times each: UDP may drop one)."""
-    from pymavlink import mavutil
-
+def _safe_stop(url: str, bridge, autopilot: str, signing_key=None):
+    """The profile's safe stop (rover, motor: zero command then disarm; copter: land),
+    three times: UDP may drop one."""
     from hw.link import MavlinkLink
-    from hw.simboard import BODY_VELOCITY_MASK
 
-    M = mavutil.mavlink
     link = MavlinkLink(url, signing_key=signing_key)
     for _ in range(3):
-        link.send(
-            "set_position_target_local_ned",
-            0,
-            1,
-            1,
-            M.MAV_FRAME_BODY_NED,
-            BODY_VELOCITY_MASK,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-        )
-        link.send("command_long", 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        for message in bridge.safe_stop_messages(autopilot=autopilot):
+            link.send(*message)
     link.close()
 
 
@@ -143,12 +123,15 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
 
     Without ``connect`` the simulated board is started as its own process
     (``modelfirst simboard``) on a free loopback port, so every session can be
-    rehearsed with the timing of a real link. At the end, on an error or on Ctrl-C the
-    vehicle is stopped safely (zero velocity, then disarm); the .tlog is
-    flushed message by message, so it survives an interruption.
+    rehearsed with the timing of a real link. While it runs, a status line (phase, link,
+    loop rate, jitter) and the autopilot's STATUSTEXT messages go to stderr. At the end,
+    on an error or on Ctrl-C the vehicle is stopped safely as its profile requires
+    (rover, motor: zero command, then disarm; copter: LAND, never a disarm in the air);
+    the .tlog is flushed message by message, so it survives an interruption.
     """
     from diagrams.scenarios.hardware import BOARDS
     from diagrams.session import HardwareLink
+    from hw.bridge import BRIDGES
     from hw.link import load_signing_key
 
     scenario = get_scenario(name)
@@ -156,6 +139,10 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
         valid = [s.name for s in scenarios().values() if s.kind == "hw"]
         raise ValueError(f"scenario {name!r} is not a hardware scenario; valid: {', '.join(valid)}")
     key = load_signing_key(signing_key_file)
+    overrides = parse_overrides(pairs)
+    if duration is not None:
+        overrides["duration"] = str(duration)
+    autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
         port = _free_udp_port()
@@ -166,24 +153,30 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
             "simboard",
             "--vehicle",
             BOARDS[name],
+            "--autopilot",
+            autopilot,
             "--listen",
             f"udp:127.0.0.1:{port}",
         ]
         if signing_key_file is not None:
             command += ["--signing-key", str(signing_key_file)]
-        board = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        board_log = tempfile.TemporaryFile()
+        board = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=board_log)
         connect = f"udpout:127.0.0.1:{port}"
-        _wait_for_heartbeat(connect, key)
+        try:
+            _wait_for_heartbeat(connect, key)
+        except RuntimeError as error:
+            board.kill()
+            board_log.seek(0)
+            tail = board_log.read().decode(errors="replace")[-2000:]
+            raise RuntimeError(f"{error}; the board process said:\n{tail}") from None
     tlog = str(Path(out) / "session.tlog") if out is not None else None
     session = cli_session(meshcat=False)
     session.hardware = HardwareLink(connect, key, tlog)
-    overrides = parse_overrides(pairs)
-    if duration is not None:
-        overrides["duration"] = str(duration)
     try:
         params, result = scenario.run(overrides, session=session)
-    finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped and disarmed
-        _safe_stop(connect, key)
+    finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
+        _safe_stop(connect, BRIDGES[BOARDS[name]], autopilot, key)
         if board is not None:
             board.terminate()
             board.wait(timeout=10)

@@ -6,6 +6,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import TextIO
 
+import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
@@ -31,6 +32,7 @@ class Session:
     meshcat: Meshcat | None = None
     progress_stream: TextIO | None = None
     hardware: HardwareLink | None = None  # set by `modelfirst hw`: drive the real (or sim) board
+    monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
     _last: int = field(default=-1, repr=False)
 
     def progress(self, fraction: float, label: str = "") -> None:
@@ -66,16 +68,22 @@ class Session:
         The error-controlled integrator (Drake's default RK3) runs at the given
         relative ``accuracy``; a forced publish at the end lets loggers record
         the final state. ``realtime`` paces the simulation at the wall clock
-        (hardware sessions).
+        (hardware sessions); then, with a :attr:`monitor`, a status line goes to
+        the progress stream every second.
         """
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
         if realtime:
             simulator.set_target_realtime_rate(1.0)
+            steps = max(1, int(np.ceil(t_final)))
         simulator.Initialize()
         for k in range(1, steps + 1):
             simulator.AdvanceTo(t_final * k / steps)
-            self.progress(k / steps, label)
+            if realtime and self.monitor is not None and self.progress_stream is not None:
+                line = self.monitor.line(context)
+                print(f"t={context.get_time():6.1f}s {line}", file=self.progress_stream, flush=True)
+            else:
+                self.progress(k / steps, label)
         diagram.ForcedPublish(context)
         return simulator
 

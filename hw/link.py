@@ -19,11 +19,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-# MAVLink 2 framing (needed for signing): pymavlink picks v1 unless MAVLINK20 was set
-# before its first import, so switch the dialect explicitly.
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
-    os.environ["MAVLINK20"] = "1"
-    mavutil.set_dialect("ardupilotmega")
+import hw.protocol  # noqa: F401  (selects the MAVLink 2 dialect before any connection)
 
 
 def load_signing_key(path=None, *, env: str = "MODELFIRST_MAVLINK_KEY") -> bytes | None:

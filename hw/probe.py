@@ -40,3 +40,36 @@ def jitter_stats(stamps, period: float) -> dict:
         "jitter_p99_ms": float(np.percentile(error, 99)),
         "jitter_max_ms": float(error.max()),
     }
+
+
+class LinkMonitor:
+    """One status line of a running hardware session: phase, link, loop rate, jitter.
+
+    ``line(root_context)`` reads the bridge's ``link_status`` and the probe's stamps
+    of the last second; ``statustext(severity, text)`` is the bridge's
+    ``on_statustext`` hook (the autopilot's messages, printed as they come).
+    """
+
+    def __init__(self, bridge, stamps: list, period: float, stream):
+        self.bridge, self.stamps, self.period, self.stream = bridge, stamps, period, stream
+
+    def line(self, root_context) -> str:
+        from hw.bridge import LINK_STATUS_FIELDS, Phase
+
+        values = self.bridge.GetOutputPort("link_status").Eval(
+            self.bridge.GetMyContextFromRoot(root_context)
+        )
+        status = dict(zip(LINK_STATUS_FIELDS, values, strict=True))
+        recent = self.stamps[-round(1.0 / self.period) - 1 :]
+        timing = jitter_stats(recent, self.period)
+        return (
+            f"{Phase(int(status['phase'])).name:14s} "
+            f"link={'up' if status['connected'] else 'DOWN'} "
+            f"armed={int(status['armed'])} hb_age={status['heartbeat_age_s']:.2f}s "
+            f"loop={timing['loop_rate_hz']:.1f}Hz jitter_p99={timing['jitter_p99_ms']:.2f}ms "
+            f"rejected={int(status['rejected_frames'])} denials={int(status['denials'])}"
+        )
+
+    def statustext(self, severity: int, text: str):
+        if self.stream is not None:
+            print(f"  autopilot [{severity}]: {text}", file=self.stream, flush=True)

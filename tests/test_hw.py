@@ -11,39 +11,67 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 from pymavlink import mavutil
 
-from hw.bridge import Phase, RoverBridge
+from hw.bridge import TELEMETRY_FIELDS, CopterBridge, Phase, RoverBridge, decode_telemetry
 from hw.link import MavlinkLink, load_signing_key
-from hw.simboard import ROVER_GUIDED, Faults, SimBoard
+from hw.protocol import (
+    COPTER_GUIDED,
+    PX4_LOITER,
+    PX4_OFFBOARD,
+    ROVER_GUIDED,
+    M,
+    custom_mode_from_params,
+    euler_to_quaternion,
+    px4_mode,
+    quaternion_to_euler,
+    set_mode_params,
+)
+from hw.simboard import HOME, CopterBoard, Faults, RoverBoard
 
 PORTS = itertools.count(14600)
-Rig = collections.namedtuple("Rig", "board bridge command simulator log context")
+Rig = collections.namedtuple("Rig", "board bridge command simulator log context land")
+TELEMETRY = {name: k for k, name in enumerate(TELEMETRY_FIELDS)}
 
 
 class Command(LeafSystem):
-    """(v, ω) that a test can change between runs."""
+    """A vector that a test can change between runs."""
 
-    def __init__(self):
+    def __init__(self, value):
         super().__init__()
-        self.value = np.array([0.3, 0.2])
-        self.DeclareVectorOutputPort("command", 2, lambda c, out: out.SetFromVector(self.value))
+        self.value = np.array(value, float)
+        self.DeclareVectorOutputPort(
+            "command", self.value.size, lambda c, out: out.SetFromVector(self.value)
+        )
 
 
 @pytest.fixture
 def rig(tmp_path):
     made = []
 
-    def make(*, faults=None, key=None, require=False, bridge_key=None):
+    def make(
+        *,
+        faults=None,
+        key=None,
+        require=False,
+        bridge_key=None,
+        board=RoverBoard,
+        bridge=RoverBridge,
+        command=(0.3, 0.2),
+    ):
         port = next(PORTS)
-        board = SimBoard(
+        board = board(
             f"udpin:127.0.0.1:{port}", faults=faults, signing_key=key, require_signing=require
         ).start()
         link = MavlinkLink(
             f"udpout:127.0.0.1:{port}", signing_key=bridge_key, log=tmp_path / "session.tlog"
         )
         builder = DiagramBuilder()
-        bridge = builder.AddSystem(RoverBridge(link))
-        command = builder.AddSystem(Command())
-        builder.Connect(command.get_output_port(), bridge.GetInputPort("command"))
+        bridge = builder.AddSystem(bridge(link))
+        command = builder.AddSystem(Command(command))
+        builder.Connect(command.get_output_port(), bridge.get_input_port(0))
+        land = None
+        if bridge.num_input_ports() > 1:
+            land = builder.AddSystem(Command([0.0]))
+            builder.Connect(land.get_output_port(), bridge.GetInputPort("land"))
         status = LogVectorOutput(bridge.GetOutputPort("link_status"), builder, 0.25)
         diagram = builder.Build()
         context = diagram.CreateDefaultContext()
@@ -51,7 +79,13 @@ def rig(tmp_path):
         simulator.set_target_realtime_rate(1.0)
         made.append((board, link))
         return Rig(
-            board, bridge, command, simulator, lambda: status.FindLog(context).data().T, context
+            board,
+            bridge,
+            command,
+            simulator,
+            lambda: status.FindLog(context).data().T,
+            context,
+            land,
         )
 
     yield make
@@ -84,7 +118,7 @@ def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
     assert phase(r.log) == Phase.LINK_LOST and r.log()[-1, 6] == 1.0
     lost_at = r.simulator.get_context().get_time()
     r.board.faults.drop_rate = 0.0
-    r.board.armed = False  # it disarmed meanwhile: the bridge must not re-arm by itself
+    r.board.reboot(downtime=0.1)  # it comes back disarmed: the bridge must not re-arm it
     r.simulator.AdvanceTo(lost_at + 2.5)
     assert r.log()[-1, 0] == 1.0  # connected again
     assert phase(r.log) == Phase.LINK_LOST and not r.board.armed
@@ -103,14 +137,17 @@ def test_non_finite_commands_stop_heartbeat_and_setpoints(rig):
 def test_arming_denial_is_counted_and_retried(rig):
     r = rig(faults=Faults(deny_arming=True))
     r.simulator.AdvanceTo(3.5)
-    vehicle = r.bridge._vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
+    vehicle = r.bridge.vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
     assert vehicle.phase == Phase.ARM and vehicle.denials >= 2 and not r.board.armed
+    assert r.log()[-1, 8] == vehicle.denials  # on link_status
+    assert any(text.startswith("PreArm:") for _, text in vehicle.statustext)  # surfaced
 
 
 def test_garbage_bytes_never_crash_the_bridge(rig):
-    r = rig(faults=Faults(garbage=True))
-    r.simulator.AdvanceTo(3.0)
+    r = rig(faults=Faults(garbage=0.3))
+    r.simulator.AdvanceTo(3.5)
     assert phase(r.log) == Phase.ACTIVE
+    assert r.log()[-1, 4] > 0  # the bad frames were counted
 
 
 def test_signing_rejects_unsigned_traffic(rig):
@@ -153,7 +190,7 @@ def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
     from diagrams.cli import main
 
     assert main(["simboard", "--vehicle", "blimp"]) == 2
-    assert "unknown vehicle 'blimp'; valid: rover, motor" in capsys.readouterr().err
+    assert "unknown vehicle 'blimp'; valid: rover, copter, motor" in capsys.readouterr().err
     assert main(["simboard", "--listen", "tcp:1.2.3.4:5"]) == 2
     assert "--listen expects udp:HOST:PORT" in capsys.readouterr().err
     assert main(["simboard", "--listen", f"udp:127.0.0.1:{next(PORTS)}", "--duration", "0.2"]) == 0
@@ -219,3 +256,135 @@ def test_first_order_plus_delay_fit_is_exact_on_its_model():
     assert (model.gain, model.time_constant, model.delay) == pytest.approx(
         (2.0, 0.2, 0.05), rel=1e-3
     )
+
+
+# --- protocol facts and decoding (no network) ---------------------------------------
+
+
+def test_mode_numbers_round_trip_for_both_autopilots():
+    assert PX4_OFFBOARD == 393216  # 6 << 16, what PX4's HEARTBEAT reports in OFFBOARD
+    for autopilot, mode in (("px4", px4_mode(4, 6)), ("ardupilot", COPTER_GUIDED)):
+        _, p2, p3 = set_mode_params(autopilot, mode)
+        assert custom_mode_from_params(autopilot, p2, p3) == mode
+    assert set_mode_params("px4", px4_mode(4, 6))[1:] == (4, 6)  # PX4: main, sub
+
+
+def test_quaternion_and_euler_round_trip():
+    rng = np.random.default_rng(3)
+    for roll, pitch, yaw in rng.uniform([-3, -1.5, -3], [3, 1.5, 3], (50, 3)):
+        q = euler_to_quaternion(roll, pitch, yaw)
+        assert np.linalg.norm(q) == pytest.approx(1.0)
+        np.testing.assert_allclose(quaternion_to_euler(q), (roll, pitch, yaw), atol=1e-9)
+
+
+def test_odometry_in_body_velocity_decodes_to_the_same_ned_velocity():
+    mav = M.MAVLink(None)
+    yaw = 0.7
+    v_ned = np.array([1.0, -0.5, 0.2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    v_body = (c * v_ned[0] + s * v_ned[1], -s * v_ned[0] + c * v_ned[1], v_ned[2])
+    q = euler_to_quaternion(0.1, -0.2, yaw)
+    nan = [float("nan")] * 21
+    odometry = mav.odometry_encode(
+        0, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 1, 2, -3, q, *v_body, 0, 0, 0, nan, nan
+    )
+    local = mav.local_position_ned_encode(0, 1, 2, -3, *v_ned)
+    a, b = np.full(len(TELEMETRY_FIELDS), np.nan), np.full(len(TELEMETRY_FIELDS), np.nan)
+    assert decode_telemetry(odometry, a) and decode_telemetry(local, b)
+    sl = slice(TELEMETRY["north"], TELEMETRY["v_down"] + 1)
+    np.testing.assert_allclose(a[sl], b[sl], atol=1e-6)
+    assert a[TELEMETRY["pitch"]] == pytest.approx(-0.2, abs=1e-6)
+    status = mav.sys_status_encode(7, 5, 5, 150, 16100, -1, 80, 0, 0, 0, 0, 0, 0)
+    assert decode_telemetry(status, a)
+    assert a[TELEMETRY["battery_voltage_v"]] == pytest.approx(16.1)
+    assert a[TELEMETRY["cpu_load_pct"]] == pytest.approx(15.0)
+    assert a[TELEMETRY["sensors_healthy"]] == 1.0
+    assert decode_telemetry(mav.sys_status_encode(7, 5, 4, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0), a)
+    assert a[TELEMETRY["sensors_healthy"]] == 0.0  # an enabled sensor is unhealthy
+
+
+# --- the copter profile against the simulated board ----------------------------------
+
+
+def ardupilot_copter(link):
+    return CopterBridge(link, takeoff_altitude=1.0)
+
+
+def test_ardupilot_copter_takes_off_flies_the_velocity_and_lands(rig):
+    r = rig(board=CopterBoard, bridge=ardupilot_copter, command=(0.5, 0.0, 0.0, 0.0))
+    r.simulator.AdvanceTo(2.0)  # handshake, arming, take-off requested
+    vehicle = r.bridge.vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
+    assert r.board.mode == COPTER_GUIDED and vehicle.phase in (Phase.TAKEOFF, Phase.ACTIVE)
+    assert r.board.setpoints == 0 or vehicle.phase == Phase.ACTIVE  # nothing before take-off
+    r.simulator.AdvanceTo(5.0)
+    context = r.bridge.GetMyContextFromRoot(r.context)
+    vehicle = r.bridge.vehicle_state(context)
+    assert vehicle.phase == Phase.ACTIVE and r.board.setpoints > 10
+    state = r.bridge.GetOutputPort("state").Eval(context)
+    np.testing.assert_allclose(state[:3], r.board.state[:3], atol=0.08)  # 20 Hz telemetry
+    assert state[2] == pytest.approx(1.0, abs=0.1) and state[3] == pytest.approx(0.5, abs=0.1)
+    # The message intervals it asked for were applied by the board.
+    assert r.board.periods["LOCAL_POSITION_NED"] == pytest.approx(0.05)
+    assert r.board.periods["SERVO_OUTPUT_RAW"] == pytest.approx(0.2)
+    telemetry = r.bridge.GetOutputPort("telemetry").Eval(context)
+    assert telemetry[TELEMETRY["latitude_deg"]] == pytest.approx(HOME[0], abs=1e-4)
+    assert telemetry[TELEMETRY["relative_altitude_m"]] == pytest.approx(state[2], abs=0.1)
+    assert telemetry[TELEMETRY["servo1_us"]] > 1400  # hovering at about half throttle
+    assert 15.0 < telemetry[TELEMETRY["battery_voltage_v"]] < 16.8
+    r.land.value = np.array([1.0])
+    r.simulator.AdvanceTo(9.5)  # 1 m at 0.5 m/s, then 1 s on the ground before disarming
+    vehicle = r.bridge.vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
+    assert vehicle.phase == Phase.LANDED and not r.board.armed and r.board.state[2] == 0.0
+    texts = [text for _, text in vehicle.statustext]
+    assert "Takeoff to 1.0 m" in texts and "Land complete, disarmed" in texts
+
+
+def px4_attitude(link):
+    return CopterBridge(link, autopilot="px4", control="attitude", prestream_time=0.3)
+
+
+def test_px4_prestream_rejection_attitude_target_and_offboard_loss(rig):
+    hover = 1.5 * 9.81
+    r = rig(
+        board=lambda url, **kw: CopterBoard(url, autopilot="px4", **kw),
+        bridge=px4_attitude,
+        command=(0.0, 0.1, 0.0, 1.05 * hover),  # pitch 0.1 rad, climbing
+    )
+    r.simulator.AdvanceTo(4.0)
+    status = r.log()[-1]
+    # 0.3 s of pre-streaming is less than PX4 wants: TEMPORARILY_REJECTED, counted, retried.
+    assert status[9] >= 1 and phase(r.log) == Phase.ACTIVE and r.board.mode == PX4_OFFBOARD
+    assert r.board.attitude_target
+    assert r.board.state[7] == pytest.approx(0.1, abs=0.01)  # the pitch it was given
+    assert r.board.state[3] > 0.3 and r.board.state[2] > 0.1  # forward and up
+    r.command.value = np.full(4, np.nan)  # the controller fails: heartbeat and setpoints stop
+    r.simulator.AdvanceTo(6.5)
+    # PX4 leaves OFFBOARD after COM_OF_LOSS_T; the bridge does not take control back.
+    assert r.board.mode == PX4_LOITER and phase(r.log) == Phase.OVERRIDDEN
+    assert r.log()[-1, 2] == 0.0  # mode_ok is down on link_status
+
+
+def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
+    import json
+
+    from diagrams.cli import main
+
+    short = ["--set", "leg=1.0", "--set", "altitude=1.0"]
+    assert main(["run", "copter-velocity", *short, "--json"]) == 0
+    simulated = json.loads(capsys.readouterr().out)["metrics"]
+    # ≈ 2.5 s of handshake and pre-streaming, 1.5 s climb, 11 s of legs, 3.5 s landing.
+    hw = ["hw", "copter-velocity", *short, "--set", "autopilot=px4", "--duration", "22"]
+    assert main([*hw, "--json"]) == 0
+    captured = capsys.readouterr()
+    flown = json.loads(captured.out)["metrics"]
+    for m in (simulated, flown):
+        assert m["yaw_turn_rad"] == pytest.approx(0.5 * 3.0, abs=0.06)  # ψ̇ 0.5 rad/s for 3 s
+        assert m["square_closure_m"] < 0.1  # ∫v = ∫v_cmd once the velocity loop settles
+        assert 0.0 <= m["final_altitude_m"] < 0.01
+    # The same model flies behind the board: the tracking matches the plant run's
+    # (1 s legs leave the velocity loop's lag, τ ≈ 0.6 s, in the error of both).
+    assert flown["velocity_error_rms"] == pytest.approx(simulated["velocity_error_rms"], abs=0.05)
+    assert flown["max_altitude_m"] == pytest.approx(simulated["max_altitude_m"], abs=0.1)
+    assert not flown["armed_at_end"] and flown["link_losses"] == 0
+    assert "Land complete, disarmed" in flown["statustext"]
+    assert "LANDED" in captured.err and "loop=" in captured.err  # the live status lines

@@ -17,6 +17,8 @@ from systems.plants import (
     DoubleIntegrator,
     Holonomic,
     MakePlanarArmMultibody,
+    Multicopter,
+    MulticopterVelocity,
     Pendulum,
     PlanarArm,
     Plant,
@@ -42,6 +44,8 @@ CONTINUOUS = {
     "motor": (DcMotor(), "control", ("state",), 1),
     "motor-current": (DcMotorCurrent(), "control", ("state",), 2),
     "double-integrator": (DoubleIntegrator(), "control", ("state",), 2),
+    "multicopter": (Multicopter(), "attitude", ("state",), 9),
+    "multicopter-velocity": (MulticopterVelocity(), "command", ("state",), 9),
 }
 
 
@@ -321,3 +325,71 @@ def test_bad_batch_shapes_are_rejected():
         Unicycle().f(np.zeros(2), np.zeros(2))
     with pytest.raises(ValueError, match=r"u must have shape \(2,\)"):
         Unicycle().f(np.zeros(3), np.zeros(3))
+
+
+def test_multicopter_velocity_loop_poles_match_the_closed_form():
+    model = MulticopterVelocity()
+    c = model.vehicle
+    hover = model.hover()
+    np.testing.assert_allclose(model.f(hover.x, hover.u), 0.0, atol=1e-12)
+    np.testing.assert_allclose(c.f(c.hover().x, c.hover().u), 0.0, atol=1e-12)
+    A = linearize(Plant(model), hover.x, hover.u).A()
+    # Horizontal: v̇ = gθ − (c/m)v, τθ̇ = (K(v_ref − v) + (c/m)v)/g − θ
+    #   -> s² + (1/τ + c/m)s + K/τ = 0 (x and y); vertical: s = −K_z; position, yaw: 0.
+    tau, k, kv = c.attitude_time_constant, c.drag / c.mass, model.horizontal_gain
+    horizontal = np.roots([1.0, 1.0 / tau + k, kv / tau])
+    expected = np.r_[horizontal, horizontal, -model.vertical_gain, np.zeros(4)]
+    np.testing.assert_allclose(
+        np.sort_complex(np.linalg.eigvals(A)), np.sort_complex(expected), atol=1e-9
+    )
+
+
+def test_velocity_loop_attitude_gives_exactly_the_requested_force():
+    model = MulticopterVelocity()
+    c = model.vehicle
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        x = np.zeros(9)
+        x[3:6] = rng.uniform(-1, 1, 3)
+        x[8] = rng.uniform(-np.pi, np.pi)
+        command = np.r_[x[3:6] + rng.uniform(-0.5, 0.5, 3), 0.0]  # within the tilt limit
+        roll, pitch, _, thrust = model.attitude_command(x, command)
+        x[6:8] = roll, pitch  # attitude reached: the thrust acts along the new body z
+        accel = c.f(x, [roll, pitch, 0.0, thrust])[3:6]
+        wanted = model.horizontal_gain * (command[:3] - x[3:6])
+        wanted[2] = model.vertical_gain * (command[2] - x[5])
+        np.testing.assert_allclose(accel, wanted, atol=1e-9)
+
+
+def test_multicopter_validates_its_parameters():
+    with pytest.raises(ValueError, match="max_thrust must exceed the weight"):
+        Multicopter(mass=2.0, max_thrust=10.0)
+    with pytest.raises(ValueError, match="max_tilt"):
+        Multicopter(max_tilt=2.0)
+
+
+def test_simulated_copter_lands_without_crossing_the_ground():
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    from systems.controllers.mission import MakeSimulatedCopter
+
+    builder = DiagramBuilder()
+    copter = builder.AddSystem(MakeSimulatedCopter())
+    command = builder.AddSystem(ConstantVectorSource([1.0, 0.0, 0.0, 0.0]))  # ignored
+    land = builder.AddSystem(ConstantVectorSource([1.0]))
+    builder.Connect(command.get_output_port(), copter.GetInputPort("command"))
+    builder.Connect(land.get_output_port(), copter.GetInputPort("land"))
+    log = LogVectorOutput(copter.GetOutputPort("state"), builder, 0.01)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    diagram.GetSubsystemContext(copter, context).SetContinuousState(
+        MulticopterVelocity().hover((0.0, 0.0, 2.0)).x
+    )
+    Simulator(diagram, context).AdvanceTo(15.0)
+    z = log.FindLog(context).data()[2]
+    assert z.min() >= 0.0 and z[-1] < 0.01
+    np.testing.assert_allclose(log.FindLog(context).data()[:2, -1], 0.0, atol=1e-9)
+    descent = -np.diff(z) / 0.01
+    assert descent.max() <= 0.5 + 1e-3  # never faster than the land speed

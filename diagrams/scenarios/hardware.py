@@ -11,14 +11,65 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from analysis.fit import fit_first_order_plus_delay
 from analysis.response import step_metrics
-from diagrams.builders import LOG_PERIOD
 from diagrams.registry import ScenarioResult, register
-from hw.bridge import MotorBridge, RoverBridge
+from hw.bridge import CopterBridge, MotorBridge, RoverBridge
 from hw.link import MavlinkLink
-from hw.probe import WallClockProbe, jitter_stats
+from hw.probe import LinkMonitor, WallClockProbe, jitter_stats
 from systems.controllers import DiscretePid, PidConfig
+from systems.controllers.mission import MakeSimulatedCopter, VelocityMission
 from systems.controllers.waypoints import WaypointFollower
 from systems.plants import DcMotor, Plant, Unicycle
+
+TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it
+LOOP_PERIOD = TICK  # the wall-clock probe's period in hardware sessions [s]
+"""Drake's real-time pacing sleeps *after* the publish events of a step, so a
+publish fires at the wall time of the previous event: with every period on one
+grid the loop stays regular (measured: a 1/64 s logger next to a 100 Hz probe
+gave 5.6 ms median period jitter; on the 10 ms grid 0.02 ms)."""
+
+
+class _Vehicle:
+    """The simulated vehicle or, under ``modelfirst hw``, its bridge (the same ports),
+    with what a hardware session adds: the loop probe, a link_status log, the status
+    monitor and the timing report."""
+
+    def __init__(self, builder, session, simulated, bridge):
+        self.session, self.stamps, self.status = session, [], None
+        if session.hardware is None:
+            self.system = builder.AddSystem(simulated())
+            return
+        hw = session.hardware
+        link = MavlinkLink(hw.url, signing_key=hw.signing_key, log=hw.tlog)
+        monitor = LinkMonitor(None, self.stamps, LOOP_PERIOD, session.progress_stream)
+        self.system = builder.AddSystem(bridge(link, on_statustext=monitor.statustext))
+        monitor.bridge = self.system
+        session.monitor = monitor
+        builder.AddSystem(WallClockProbe(self.stamps, period=LOOP_PERIOD))
+        self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
+
+    @property
+    def realtime(self) -> bool:
+        return self.session.hardware is not None
+
+    def report(self, context, metrics, figures, arrays):
+        """Loop timing, link losses and the final arming state (hardware sessions)."""
+        if self.status is None:
+            return
+        link_status = self.status.FindLog(context).data().T
+        metrics.update(jitter_stats(self.stamps, LOOP_PERIOD))
+        metrics["link_losses"] = int(np.count_nonzero(np.diff(link_status[:, 6]) > 0))
+        metrics["armed_at_end"] = bool(link_status[-1, 1])
+        vehicle = self.system.vehicle_state(self.system.GetMyContextFromRoot(context))
+        metrics["statustext"] = [text for _, text in vehicle.statustext]
+        arrays["link_status"] = link_status
+        arrays["telemetry"] = self.system.GetOutputPort("telemetry").Eval(
+            self.system.GetMyContextFromRoot(context)
+        )
+        arrays["loop_stamps"] = np.asarray(self.stamps)
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.hist(np.diff(self.stamps) * 1e3, bins=50)
+        ax.set(xlabel="loop period [ms]", ylabel="count", title="100 Hz loop timing (wall clock)")
+        figures["Timing histogram"] = fig
 
 
 @register(
@@ -35,34 +86,17 @@ from systems.plants import DcMotor, Plant, Unicycle
 )
 def rover_square(p, session):
     corners = np.array([[p.side, 0.0], [p.side, p.side], [0.0, p.side], [0.0, 0.0]])
-    follower = WaypointFollower(corners, v_max=p.v_max)
+    follower = WaypointFollower(corners, v_max=p.v_max, period=TICK)
     builder = DiagramBuilder()
     block = builder.AddSystem(follower)
-    stamps: list = []
-    if session.hardware is None:
-        vehicle = builder.AddSystem(Plant(Unicycle()))
-        vehicle_input = vehicle.get_input_port()
-    else:
-        link = MavlinkLink(
-            session.hardware.url,
-            signing_key=session.hardware.signing_key,
-            log=session.hardware.tlog,
-        )
-        vehicle = builder.AddSystem(RoverBridge(link))
-        vehicle_input = vehicle.GetInputPort("command")
-        builder.AddSystem(WallClockProbe(stamps, period=0.01))
-    builder.Connect(vehicle.GetOutputPort("pose"), block.GetInputPort("pose"))
-    builder.Connect(block.GetOutputPort("command"), vehicle_input)
-    poses = LogVectorOutput(vehicle.GetOutputPort("pose"), builder, LOG_PERIOD)
-    commands = LogVectorOutput(block.GetOutputPort("command"), builder, LOG_PERIOD)
-    status = None
-    if session.hardware is not None:
-        status = LogVectorOutput(vehicle.GetOutputPort("link_status"), builder, 0.25)
+    vehicle = _Vehicle(builder, session, lambda: Plant(Unicycle()), RoverBridge)
+    builder.Connect(vehicle.system.GetOutputPort("pose"), block.GetInputPort("pose"))
+    builder.Connect(block.GetOutputPort("command"), vehicle.system.GetInputPort("command"))
+    poses = LogVectorOutput(vehicle.system.GetOutputPort("pose"), builder, TICK)
+    commands = LogVectorOutput(block.GetOutputPort("command"), builder, TICK)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    session.simulate(
-        diagram, context, p.duration, label="rover-square", realtime=session.hardware is not None
-    )
+    session.simulate(diagram, context, p.duration, label="rover-square", realtime=vehicle.realtime)
     t, pose = poses.FindLog(context).sample_times(), poses.FindLog(context).data().T
     command = commands.FindLog(context).data().T
     reached = [float(np.min(np.linalg.norm(pose[:, :2] - c, axis=1))) for c in corners]
@@ -84,50 +118,21 @@ def rover_square(p, session):
     ax_u.legend()
     figures["Tracked vs commanded"] = fig
     arrays = {"t": t, "pose": pose, "command": command}
-    if session.hardware is not None:
-        link_status = status.FindLog(context).data().T
-        metrics.update(jitter_stats(stamps, 0.01))
-        metrics["link_losses"] = int(np.count_nonzero(np.diff(link_status[:, 6]) > 0))
-        metrics["armed_at_end"] = bool(link_status[-1, 1])
-        dt = np.diff(stamps) * 1e3
-        fig_t, ax_t = plt.subplots(figsize=(6, 3.5))
-        ax_t.hist(dt, bins=50)
-        ax_t.set(xlabel="loop period [ms]", ylabel="count", title="100 Hz loop timing (wall clock)")
-        figures["Timing histogram"] = fig_t
-        arrays["link_status"] = link_status
-        arrays["loop_stamps"] = np.asarray(stamps)
+    vehicle.report(context, metrics, figures, arrays)
     return ScenarioResult(metrics, figures, arrays=arrays)
-
-
-def _motor_vehicle(builder, session, stamps):
-    """The DcMotor plant, or (``modelfirst hw``) the motor board through its bridge."""
-    if session.hardware is None:
-        vehicle = builder.AddSystem(Plant(DcMotor()))
-        return vehicle, vehicle.get_input_port(), None
-    hw = session.hardware
-    link = MavlinkLink(hw.url, signing_key=hw.signing_key, log=hw.tlog)
-    vehicle = builder.AddSystem(MotorBridge(link, setpoint_rate=100.0))
-    builder.AddSystem(WallClockProbe(stamps, period=0.01))
-    return vehicle, vehicle.GetInputPort("control"), vehicle.GetOutputPort("link_status")
-
-
-def _timing(session, stamps, metrics, figures, arrays):
-    if session.hardware is None:
-        return
-    metrics.update(jitter_stats(stamps, 0.01))
-    arrays["loop_stamps"] = np.asarray(stamps)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.hist(np.diff(stamps) * 1e3, bins=50)
-    ax.set(xlabel="loop period [ms]", ylabel="count", title="100 Hz loop timing (wall clock)")
-    figures["Timing histogram"] = fig
 
 
 def _motor_step(p, session, level, controller=None):
     """A step of ``level`` at ``p.step_time``: straight to the motor (board), or as the
-    reference of ``controller``. Returns (t, ω, wall-clock loop stamps)."""
+    reference of ``controller``. Returns (t, ω, the session's report function)."""
     builder = DiagramBuilder()
-    stamps: list = []
-    vehicle, vehicle_input, _ = _motor_vehicle(builder, session, stamps)
+    vehicle = _Vehicle(
+        builder,
+        session,
+        lambda: Plant(DcMotor()),
+        lambda link, **kw: MotorBridge(link, setpoint_rate=100.0, **kw),
+    )
+    vehicle_input = vehicle.system.GetInputPort("control")
     profile = PiecewisePolynomial.ZeroOrderHold(
         [0.0, p.step_time, p.duration + 1.0], [[0.0, level, level]]
     )
@@ -137,15 +142,14 @@ def _motor_step(p, session, level, controller=None):
     else:
         block = builder.AddSystem(controller)
         builder.Connect(source.get_output_port(), block.GetInputPort("reference"))
-        builder.Connect(vehicle.GetOutputPort("state"), block.GetInputPort("measurement"))
+        builder.Connect(vehicle.system.GetOutputPort("state"), block.GetInputPort("measurement"))
         builder.Connect(block.GetOutputPort("control"), vehicle_input)
-    speed = LogVectorOutput(vehicle.GetOutputPort("state"), builder, 0.005)
+    speed = LogVectorOutput(vehicle.system.GetOutputPort("state"), builder, TICK / 2)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    realtime = session.hardware is not None
-    session.simulate(diagram, context, p.duration, label="motor", realtime=realtime)
+    session.simulate(diagram, context, p.duration, label="motor", realtime=vehicle.realtime)
     log = speed.FindLog(context)
-    return log.sample_times(), log.data()[0], stamps
+    return log.sample_times(), log.data()[0], lambda *out: vehicle.report(context, *out)
 
 
 @register(
@@ -161,7 +165,7 @@ def _motor_step(p, session, level, controller=None):
     step_time=1.5,  # after the bridge has armed the board (about 1 s)
 )
 def motor_identify(p, session):
-    t, omega, stamps = _motor_step(p, session, p.voltage)
+    t, omega, report = _motor_step(p, session, p.voltage)
     model = fit_first_order_plus_delay(t, omega, step_size=p.voltage, step_time=p.step_time)
     metrics = {"gain": model.gain, "time_constant_s": model.time_constant, "delay_s": model.delay}
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -182,7 +186,7 @@ def motor_identify(p, session):
     ax.set(xlabel="t [s]", ylabel="ω [rad/s]", title="Step and fitted FOPDT model")
     ax.legend()
     figures, arrays = {"Identification": fig}, {"t": t, "omega": omega}
-    _timing(session, stamps, metrics, figures, arrays)
+    report(metrics, figures, arrays)
     return ScenarioResult(metrics, figures, arrays=arrays)
 
 
@@ -206,7 +210,7 @@ def motor_speed_control(p, session):
     kp = p.time_constant / (p.gain * (p.closed_loop_time_constant + p.delay))
     ki = kp / p.time_constant
     pid = DiscretePid(PidConfig(kp=kp, ki=ki, u_min=-12.0, u_max=12.0), period=0.01)
-    t, omega, stamps = _motor_step(p, session, p.reference, controller=pid)
+    t, omega, report = _motor_step(p, session, p.reference, controller=pid)
     after = t >= p.step_time
     response = step_metrics(t[after] - p.step_time, omega[after], p.reference)
     metrics = {
@@ -222,9 +226,108 @@ def motor_speed_control(p, session):
     ax.set(xlabel="t [s]", ylabel="ω [rad/s]", title=f"PI: Kp = {kp:.3f}, Ki = {ki:.3f}")
     ax.legend()
     figures, arrays = {"Speed loop": fig}, {"t": t, "omega": omega}
-    _timing(session, stamps, metrics, figures, arrays)
+    report(metrics, figures, arrays)
     return ScenarioResult(metrics, figures, arrays=arrays)
 
 
-BOARDS = {"rover-square": "rover", "motor-identify": "motor", "motor-speed-control": "motor"}
+def _copter_legs(speed, leg):
+    """Square of horizontal velocities, up and down, a yaw turn: (duration, v, ψ̇) rows."""
+    return [
+        (leg, speed, 0.0, 0.0, 0.0),
+        (leg, 0.0, speed, 0.0, 0.0),
+        (leg, -speed, 0.0, 0.0, 0.0),
+        (leg, 0.0, -speed, 0.0, 0.0),
+        (2.0, 0.0, 0.0, 0.5, 0.0),
+        (2.0, 0.0, 0.0, -0.5, 0.0),
+        (3.0, 0.0, 0.0, 0.0, 0.5),
+    ]
+
+
+@register(
+    "copter-velocity",
+    description=(
+        "Take off, fly a velocity pattern (a square, up and down, a yaw turn), land: on the "
+        "MulticopterVelocity plant with `run`, or through the copter bridge (ArduPilot GUIDED "
+        "or PX4 OFFBOARD: `--set autopilot=px4`) with `modelfirst hw copter-velocity`."
+    ),
+    metrics=(
+        "max_altitude_m",
+        "velocity_error_rms",
+        "square_closure_m",
+        "yaw_turn_rad",
+        "final_altitude_m",
+    ),
+    kind="hw",
+    duration=34.0,
+    autopilot="ardupilot",
+    altitude=2.0,
+    speed=1.0,
+    leg=3.0,
+)
+def copter_velocity(p, session):
+    legs = _copter_legs(p.speed, p.leg)
+    builder = DiagramBuilder()
+    mission = builder.AddSystem(VelocityMission(legs, altitude=p.altitude))
+    vehicle = _Vehicle(
+        builder,
+        session,
+        MakeSimulatedCopter,
+        lambda link, **kw: CopterBridge(
+            link, autopilot=p.autopilot, takeoff_altitude=p.altitude, **kw
+        ),
+    )
+    copter = vehicle.system
+    builder.Connect(copter.GetOutputPort("state"), mission.GetInputPort("state"))
+    builder.Connect(mission.GetOutputPort("command"), copter.GetInputPort("command"))
+    builder.Connect(mission.GetOutputPort("land"), copter.GetInputPort("land"))
+    states = LogVectorOutput(copter.GetOutputPort("state"), builder, TICK)
+    commands = LogVectorOutput(mission.GetOutputPort("command"), builder, TICK)
+    lands = LogVectorOutput(mission.GetOutputPort("land"), builder, TICK)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    session.simulate(diagram, context, p.duration, label="copter", realtime=vehicle.realtime)
+    t = states.FindLog(context).sample_times()
+    x, command = states.FindLog(context).data().T, commands.FindLog(context).data().T
+    land = lands.FindLog(context).data()[0]
+    # The pattern's legs on the logged clock: from the first sample above 95 % altitude.
+    start = t[np.argmax(x[:, 2] >= 0.95 * p.altitude)]
+    ends = start + np.cumsum([row[0] for row in legs])
+    steady = np.zeros(t.size, bool)  # the second half of every leg
+    for begin, end in zip(np.r_[start, ends[:-1]], ends, strict=True):
+        steady |= (t >= 0.5 * (begin + end)) & (t < end)
+    error = np.linalg.norm(x[steady, 3:6] - command[steady, :3], axis=1)
+    at = lambda time: x[min(np.searchsorted(t, time), t.size - 1)]  # noqa: E731
+    metrics = {
+        "max_altitude_m": float(x[:, 2].max()),
+        "velocity_error_rms": float(np.sqrt(np.mean(error**2))) if error.size else np.nan,
+        "square_closure_m": float(np.linalg.norm(at(ends[4])[:2] - at(start)[:2])),
+        "yaw_turn_rad": float(at(ends[6])[8] - at(ends[5])[8]),
+        "final_altitude_m": float(x[-1, 2]),
+        "land_requested_s": float(t[np.argmax(land > 0.5)]) if np.any(land > 0.5) else np.nan,
+    }
+    fig, (ax_xy, ax_z, ax_v) = plt.subplots(1, 3, figsize=(14, 4.2))
+    ax_xy.plot(x[:, 0], x[:, 1])
+    ax_xy.set(xlabel="x (north) [m]", ylabel="y (west) [m]", title="Horizontal path")
+    ax_xy.set_aspect("equal")
+    ax_z.plot(t, x[:, 2], label="z")
+    ax_z.axvline(start, color="k", ls=":", label="pattern starts")
+    ax_z.set(xlabel="t [s]", ylabel="altitude [m]", title="Take-off, pattern, landing")
+    ax_z.legend()
+    for k, name in enumerate(("v_x", "v_y", "v_z")):
+        (line,) = ax_v.plot(t, x[:, 3 + k], label=f"{name} flown")
+        ax_v.plot(t, command[:, k], "--", color=line.get_color(), label=f"{name} commanded")
+    ax_v.set(xlabel="t [s]", ylabel="[m/s]", title="Tracked vs commanded velocity")
+    ax_v.legend(fontsize=7)
+    figures = {"Flight": fig}
+    arrays = {"t": t, "state": x, "command": command, "land": land}
+    vehicle.report(context, metrics, figures, arrays)
+    return ScenarioResult(metrics, figures, arrays=arrays)
+
+
+BOARDS = {
+    "rover-square": "rover",
+    "copter-velocity": "copter",
+    "motor-identify": "motor",
+    "motor-speed-control": "motor",
+}
 """The simulated board (``modelfirst simboard --vehicle``) a rehearsal starts."""

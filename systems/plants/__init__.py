@@ -7,6 +7,7 @@ from systems.plants.dc_motor import DcMotor, DcMotorCurrent, DiscreteMotor
 from systems.plants.double_integrator import DoubleIntegrator
 from systems.plants.holonomic import Holonomic
 from systems.plants.linear import LinearPlant
+from systems.plants.multicopter import Multicopter, MulticopterVelocity
 from systems.plants.pendulum import Pendulum
 from systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
 from systems.plants.unicycle import Unicycle
@@ -22,6 +23,8 @@ __all__ = [
     "Holonomic",
     "LinearPlant",
     "MakePlanarArmMultibody",
+    "Multicopter",
+    "MulticopterVelocity",
     "OutputSpec",
     "Pendulum",
     "PlanarArm",
