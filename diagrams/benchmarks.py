@@ -434,11 +434,10 @@ def bench_hw(session: Session) -> dict:
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from diagrams.commands import _free_udp_port
+    from diagrams.commands import _free_udp_port, start_simulated_board
     from hw.bridge import RoverBridge
     from hw.link import MavlinkLink
     from hw.probe import WallClockProbe, jitter_stats
-    from hw.simboard import RoverBoard
 
     # 1. pymavlink round trip: a heartbeat out, a COMMAND_ACK back, 1 kHz pacing.
     port = _free_udp_port()
@@ -476,9 +475,8 @@ def bench_hw(session: Session) -> dict:
             super()._send_setpoint(context)
             send_costs.append(time.perf_counter() - start)
 
-    port = _free_udp_port()
-    board = RoverBoard(f"udpin:127.0.0.1:{port}").start()
-    bridge = TimedBridge(MavlinkLink(f"udpout:127.0.0.1:{port}"), setpoint_rate=100.0)
+    board, url = start_simulated_board("rover")  # its own process, as in `modelfirst hw`
+    bridge = TimedBridge(MavlinkLink(url), setpoint_rate=100.0)
     builder = DiagramBuilder()
     builder.AddSystem(bridge)
     command = builder.AddSystem(ConstantVectorSource([0.2, 0.1]))
@@ -487,15 +485,14 @@ def bench_hw(session: Session) -> dict:
     builder.AddSystem(WallClockProbe(stamps, period=0.01))
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    simulator = Simulator(diagram, context)
-    simulator.set_target_realtime_rate(1.0)
-    simulator.AdvanceTo(6.0)
+    session.quiet().simulate(diagram, context, 6.0, realtime=0.01)  # as `modelfirst hw` paces
     session.progress(1.0, "bench hw")
     steady = slice(300, None)  # after the handshake (3 s at 100 Hz)
     costs = np.array(receive_costs[steady]) + np.array(
         send_costs[steady][: len(receive_costs[steady])]
     )
-    board.stop()
+    board.terminate()
+    board.wait(timeout=10)
     bridge.link.close()
     jitter = jitter_stats(stamps[300:], 0.01)
     return {

@@ -118,6 +118,40 @@ def _wait_for_heartbeat(url: str, key, timeout: float = 30.0):
         link.close()
 
 
+def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=None):
+    """``modelfirst simboard`` as its own process on a free loopback port, once it
+    answers; returns (the process, the URL to connect to). Its stderr is kept and
+    shown if it does not come up."""
+    from hw.link import load_signing_key
+
+    port = _free_udp_port()
+    command = [
+        sys.executable,
+        "-m",
+        "diagrams.cli",
+        "simboard",
+        "--vehicle",
+        vehicle,
+        "--autopilot",
+        autopilot,
+        "--listen",
+        f"udp:127.0.0.1:{port}",
+    ]
+    if signing_key_file is not None:
+        command += ["--signing-key", str(signing_key_file)]
+    board_log = tempfile.TemporaryFile()
+    board = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=board_log)
+    connect = f"udpout:127.0.0.1:{port}"
+    try:
+        _wait_for_heartbeat(connect, load_signing_key(signing_key_file))
+    except RuntimeError as error:
+        board.kill()
+        board_log.seek(0)
+        tail = board_log.read().decode(errors="replace")[-2000:]
+        raise RuntimeError(f"{error}; the board process said:\n{tail}") from None
+    return board, connect
+
+
 def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing_key_file=None):
     """``modelfirst hw``: a scenario through the MAVLink bridge, in real time.
 
@@ -145,31 +179,7 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
     autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
-        port = _free_udp_port()
-        command = [
-            sys.executable,
-            "-m",
-            "diagrams.cli",
-            "simboard",
-            "--vehicle",
-            BOARDS[name],
-            "--autopilot",
-            autopilot,
-            "--listen",
-            f"udp:127.0.0.1:{port}",
-        ]
-        if signing_key_file is not None:
-            command += ["--signing-key", str(signing_key_file)]
-        board_log = tempfile.TemporaryFile()
-        board = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=board_log)
-        connect = f"udpout:127.0.0.1:{port}"
-        try:
-            _wait_for_heartbeat(connect, key)
-        except RuntimeError as error:
-            board.kill()
-            board_log.seek(0)
-            tail = board_log.read().decode(errors="replace")[-2000:]
-            raise RuntimeError(f"{error}; the board process said:\n{tail}") from None
+        board, connect = start_simulated_board(BOARDS[name], autopilot, signing_key_file)
     tlog = str(Path(out) / "session.tlog") if out is not None else None
     session = cli_session(meshcat=False)
     session.hardware = HardwareLink(connect, key, tlog)

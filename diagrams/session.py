@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass, field
 from typing import TextIO
 
-import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
+
+SPIN = 1e-3  # [s] of busy-waiting before each tick of a real-time run
 
 
 @dataclass(frozen=True)
@@ -61,31 +63,52 @@ class Session:
         label="simulating",
         steps=50,
         accuracy=1e-6,
-        realtime: bool = False,
+        realtime: float | None = None,
     ):
         """Advance a ``Simulator`` to ``t_final`` [s] in ``steps`` chunks, showing progress.
 
         The error-controlled integrator (Drake's default RK3) runs at the given
         relative ``accuracy``; a forced publish at the end lets loggers record
-        the final state. ``realtime`` paces the simulation at the wall clock
-        (hardware sessions); then, with a :attr:`monitor`, a status line goes to
-        the progress stream every second.
+        the final state.
+
+        ``realtime`` = a tick [s] paces the simulation at the wall clock (hardware
+        sessions; every periodic event of the diagram must be a multiple of the
+        tick): each ``AdvanceTo(k·tick)`` starts when the wall clock reaches
+        ``k·tick``, after a sleep that stops ``SPIN`` short of it and a spin for the
+        rest. Unlike Drake's own pacing, which sleeps *after* a step's publish
+        events, the publishes of ``k·tick`` then happen at that wall time, and a
+        core that spun is awake and warm. With a :attr:`monitor`, a status line goes
+        to the progress stream every second.
         """
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
-        if realtime:
-            simulator.set_target_realtime_rate(1.0)
-            steps = max(1, int(np.ceil(t_final)))
         simulator.Initialize()
-        for k in range(1, steps + 1):
-            simulator.AdvanceTo(t_final * k / steps)
-            if realtime and self.monitor is not None and self.progress_stream is not None:
-                line = self.monitor.line(context)
-                print(f"t={context.get_time():6.1f}s {line}", file=self.progress_stream, flush=True)
-            else:
+        if realtime is None:
+            for k in range(1, steps + 1):
+                simulator.AdvanceTo(t_final * k / steps)
                 self.progress(k / steps, label)
+        else:
+            ticks = round(t_final / realtime)
+            per_second = max(1, round(1.0 / realtime))
+            origin = time.perf_counter() - context.get_time()
+            for k in range(1, ticks + 1):
+                target = origin + k * realtime
+                if (wait := target - time.perf_counter() - SPIN) > 0:
+                    time.sleep(wait)
+                while time.perf_counter() < target:
+                    pass
+                simulator.AdvanceTo(k * realtime)
+                if k % per_second == 0:
+                    self._status(context, k / ticks, label)
         diagram.ForcedPublish(context)
         return simulator
+
+    def _status(self, context, fraction, label):
+        if self.monitor is None or self.progress_stream is None:
+            self.progress(fraction, label)
+            return
+        line = self.monitor.line(context)
+        print(f"t={context.get_time():6.1f}s {line}", file=self.progress_stream, flush=True)
 
 
 def cli_session(*, meshcat: bool) -> Session:

@@ -41,6 +41,7 @@ the phase becomes OVERRIDDEN and the bridge does not take control back.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from copy import copy
 from dataclasses import dataclass, field
@@ -189,7 +190,8 @@ def decode_telemetry(message, telemetry: np.ndarray) -> bool:
 
 @dataclass
 class VehicleState:
-    """What the bridge knows of the vehicle (abstract state, copied on each update)."""
+    """What the bridge knows of the vehicle (abstract state; Drake hands each update a
+    clone, which the update changes in place)."""
 
     phase: Phase = Phase.WAIT_HEARTBEAT
     last_heartbeat: float = -np.inf  # wall clock [s]
@@ -207,6 +209,13 @@ class VehicleState:
     denials: int = 0
     rejections: int = 0
     statustext: tuple = ()  # (severity, text), the last STATUSTEXT_KEPT
+
+    def __deepcopy__(self, memo):
+        # Drake clones abstract state (a Python deepcopy) for every unrestricted update;
+        # the members are immutable but these two, so a shallow copy is a deep one.
+        clone = copy(self)
+        clone.telemetry, clone.named = self.telemetry.copy(), dict(self.named)
+        return clone
 
 
 class MavlinkBridge(LeafSystem):
@@ -336,8 +345,7 @@ class MavlinkBridge(LeafSystem):
             vehicle.denials += 1
 
     def _receive(self, context, state):
-        vehicle = copy(self.vehicle_state(context))
-        vehicle.telemetry = vehicle.telemetry.copy()
+        vehicle = state.get_mutable_abstract_state(self._vehicle).get_mutable_value()  # a clone
         now = self.clock()
         for message in self.link.poll():
             kind = message.get_type()
@@ -361,12 +369,11 @@ class MavlinkBridge(LeafSystem):
                 if self.on_statustext is not None:
                     self.on_statustext(int(message.severity), text)
             elif kind == "NAMED_VALUE_FLOAT":
-                vehicle.named = {**vehicle.named, message.name.rstrip("\x00"): message.value}
+                vehicle.named[message.name.rstrip("\x00")] = message.value
             else:
                 decode_telemetry(message, vehicle.telemetry)
         vehicle.ever_armed = vehicle.ever_armed or vehicle.armed
         self._advance(vehicle, now, context)
-        state.get_mutable_abstract_state(self._vehicle).set_value(vehicle)
 
     def mode_ok(self, vehicle) -> bool:
         return self.guided_mode is None or vehicle.mode == self.guided_mode
@@ -418,21 +425,23 @@ class MavlinkBridge(LeafSystem):
 
     # --- send (publish) -------------------------------------------------------------
 
-    def _healthy(self, context) -> bool:
-        return bool(np.all(np.isfinite(self._command.Eval(context))))
+    def _healthy_command(self, context):
+        """The command, or None when it is not finite (the controller is unhealthy)."""
+        command = self._command.Eval(context)
+        return command if all(math.isfinite(c) for c in command) else None
 
     def _send_heartbeat(self, context):
-        if self._healthy(context):
+        if self._healthy_command(context) is not None:
             self.link.send(
                 "heartbeat", M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE
             )
 
     def _send_setpoint(self, context):
-        if not self._healthy(context):
+        if (command := self._healthy_command(context)) is None:
             return
         vehicle = self.vehicle_state(context)
         if vehicle.phase == Phase.ACTIVE:
-            self.link.send(*self.setpoint(self._command.Eval(context), vehicle))
+            self.link.send(*self.setpoint(command, vehicle))
         elif self.prestream_time > 0 and vehicle.phase in (Phase.SET_MODE, Phase.ARM):
             self.link.send(*self.stop_setpoint(vehicle))
 

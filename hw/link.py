@@ -94,7 +94,7 @@ class MavlinkLink:
         messages = []
         for _ in range(limit):
             try:
-                message = self.connection.recv_match(blocking=False)
+                message = self.connection.recv_msg()  # non-blocking: None when empty
             except (OSError, ValueError, struct.error):
                 self.rejected += 1
                 continue

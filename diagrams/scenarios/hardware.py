@@ -22,10 +22,10 @@ from systems.plants import DcMotor, Plant, Unicycle
 
 TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it
 LOOP_PERIOD = TICK  # the wall-clock probe's period in hardware sessions [s]
-"""Drake's real-time pacing sleeps *after* the publish events of a step, so a
-publish fires at the wall time of the previous event: with every period on one
-grid the loop stays regular (measured: a 1/64 s logger next to a 100 Hz probe
-gave 5.6 ms median period jitter; on the 10 ms grid 0.02 ms)."""
+"""Sessions are paced tick by tick (``Session.simulate(realtime=TICK)``). Off the grid,
+an event would fire at the wall time of the tick before it (with Drake's own pacing, which
+sleeps after a step's publishes, a 1/64 s logger next to a 100 Hz probe gave 5.6 ms median
+period jitter; on the 10 ms grid 0.02 ms)."""
 
 
 class _Vehicle:
@@ -48,8 +48,9 @@ class _Vehicle:
         self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
 
     @property
-    def realtime(self) -> bool:
-        return self.session.hardware is not None
+    def tick(self) -> float | None:
+        """The real-time tick [s] of a hardware session, None on the plant."""
+        return TICK if self.session.hardware is not None else None
 
     def report(self, context, metrics, figures, arrays):
         """Loop timing, link losses and the final arming state (hardware sessions)."""
@@ -96,7 +97,7 @@ def rover_square(p, session):
     commands = LogVectorOutput(block.GetOutputPort("command"), builder, TICK)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    session.simulate(diagram, context, p.duration, label="rover-square", realtime=vehicle.realtime)
+    session.simulate(diagram, context, p.duration, label="rover-square", realtime=vehicle.tick)
     t, pose = poses.FindLog(context).sample_times(), poses.FindLog(context).data().T
     command = commands.FindLog(context).data().T
     reached = [float(np.min(np.linalg.norm(pose[:, :2] - c, axis=1))) for c in corners]
@@ -147,7 +148,7 @@ def _motor_step(p, session, level, controller=None):
     speed = LogVectorOutput(vehicle.system.GetOutputPort("state"), builder, TICK / 2)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    session.simulate(diagram, context, p.duration, label="motor", realtime=vehicle.realtime)
+    session.simulate(diagram, context, p.duration, label="motor", realtime=vehicle.tick)
     log = speed.FindLog(context)
     return log.sample_times(), log.data()[0], lambda *out: vehicle.report(context, *out)
 
@@ -285,7 +286,7 @@ def copter_velocity(p, session):
     lands = LogVectorOutput(mission.GetOutputPort("land"), builder, TICK)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    session.simulate(diagram, context, p.duration, label="copter", realtime=vehicle.realtime)
+    session.simulate(diagram, context, p.duration, label="copter", realtime=vehicle.tick)
     t = states.FindLog(context).sample_times()
     x, command = states.FindLog(context).data().T, commands.FindLog(context).data().T
     land = lands.FindLog(context).data()[0]
