@@ -16,7 +16,7 @@ garbage bytes, arming denial, and :meth:`Board.reboot`). Vehicles:
   (4), MAV_CMD_NAV_TAKEOFF (armed, landed, in GUIDED) climbs at up to 1 m/s to
   the requested height (slowing down on the way: v_z = min(1, 1.5 Δz)), velocity
   setpoints (LOCAL_NED or BODY_NED) and SET_ATTITUDE_TARGET are obeyed once
-  airborne, hold after 3 s without one,
+  airborne (the first one ends the take-off), hold after 3 s without one,
   LAND (9) descends at 0.5 m/s, a landed vehicle disarms 1 s after touch-down or
   10 s after arming without a take-off. PX4: OFFBOARD is refused
   (TEMPORARILY_REJECTED, as PX4's commander does) unless setpoints have been
@@ -476,6 +476,8 @@ class CopterBoard(NavigationBoard):
             self.stream_start = now
         self.last_setpoint = now
         self.setpoints += 1
+        if self.airborne and self.mode == self.guided:
+            self.takeoff_altitude = None  # a new target ends the take-off, as in GUIDED
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             if message.coordinate_frame == M.MAV_FRAME_BODY_NED:  # body yaw frame
                 yaw = -self.state[8]
