@@ -66,6 +66,7 @@ from hw.protocol import (
     M,
     euler_to_quaternion,
     quaternion_to_euler,
+    rotate_yaw,
     set_mode_params,
     velocity_setpoint,
     world_to_ned,
@@ -152,8 +153,7 @@ def decode_telemetry(message, telemetry: np.ndarray) -> bool:
         roll, pitch, yaw = quaternion_to_euler(message.q)
         velocity = np.array([message.vx, message.vy, message.vz])
         if message.child_frame_id == M.MAV_FRAME_BODY_FRD:  # body velocity -> NED
-            c, s = np.cos(yaw), np.sin(yaw)
-            velocity[:2] = c * velocity[0] - s * velocity[1], s * velocity[0] + c * velocity[1]
+            velocity[:2] = rotate_yaw(velocity[0], velocity[1], yaw)
         telemetry[T["roll"] : T["v_down"] + 1] = (
             roll,
             pitch,

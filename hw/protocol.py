@@ -128,6 +128,12 @@ def quaternion_to_euler(q) -> tuple[float, float, float]:
     return float(roll), float(pitch), float(yaw)
 
 
+def rotate_yaw(x, y, yaw) -> tuple[float, float]:
+    """A horizontal vector turned by ``yaw`` [rad] (body yaw frame -> NED for a yaw of NED)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return c * x - s * y, s * x + c * y
+
+
 def world_to_ned(vector) -> np.ndarray:
     """(x north, y west, z up) -> (north, east, down), and back (the map is its own
     inverse); the same for velocities."""

@@ -60,6 +60,7 @@ from hw.protocol import (
     custom_mode_from_params,
     euler_to_quaternion,
     quaternion_to_euler,
+    rotate_yaw,
     world_to_ned,
 )
 from systems._util import check_choice
@@ -325,8 +326,7 @@ class NavigationBoard(Board):
         if name == "ODOMETRY":
             quaternion = euler_to_quaternion(roll, pitch, yaw)
             nan = [float("nan")] * 21
-            cy, sy = np.cos(yaw), np.sin(yaw)  # velocity in the body frame (child frame FRD)
-            body = (cy * vn + sy * ve, -sy * vn + cy * ve, vd)
+            body = (*rotate_yaw(vn, ve, -yaw), vd)  # velocity in the child frame (body FRD)
             frame, child = M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD
             return (self.us(now), frame, child, n, e, d, quaternion, *body, p, q, r, nan, nan)
         if name == "GLOBAL_POSITION_INT":
@@ -480,9 +480,7 @@ class CopterBoard(NavigationBoard):
             self.takeoff_altitude = None  # a new target ends the take-off, as in GUIDED
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             if message.coordinate_frame == M.MAV_FRAME_BODY_NED:  # body yaw frame
-                yaw = -self.state[8]
-                c, s = np.cos(yaw), np.sin(yaw)
-                vn, ve = c * message.vx - s * message.vy, s * message.vx + c * message.vy
+                vn, ve = rotate_yaw(message.vx, message.vy, -self.state[8])
             elif message.coordinate_frame == M.MAV_FRAME_LOCAL_NED:
                 vn, ve = message.vx, message.vy
             else:
