@@ -56,12 +56,9 @@ from hw.protocol import (
     ARDUPILOT,
     ATTITUDE_YAW_RATE_MASK,
     AUTOPILOTS,
-    COPTER_GUIDED,
-    COPTER_LAND,
+    COPTER_MODES,
     OFFBOARD_PRESTREAM,
     PX4,
-    PX4_LAND,
-    PX4_OFFBOARD,
     ROVER_GUIDED,
     M,
     euler_to_quaternion,
@@ -72,6 +69,7 @@ from hw.protocol import (
     world_to_ned,
 )
 from systems._util import check_choice, check_positive
+from systems.plants import Multicopter
 
 
 class Phase(enum.IntEnum):
@@ -407,12 +405,12 @@ class MavlinkBridge(LeafSystem):
         if vehicle.phase == Phase.ACTIVE and not self.mode_ok(vehicle):
             self._enter(vehicle, Phase.OVERRIDDEN, now)
         self._enter(vehicle, self.advance_profile(vehicle, now, context), now)
-        waiting = vehicle.phase == Phase.SET_MODE and now - vehicle.phase_since < (
+        # PX4 wants a setpoint stream before it accepts OFFBOARD: no request until then.
+        streaming = vehicle.phase == Phase.SET_MODE and now - vehicle.phase_since < (
             self.prestream_time
         )
-        if waiting:
-            pass  # PX4 wants a setpoint stream before it accepts OFFBOARD
-        elif (request := self.request(vehicle)) is not None and now - vehicle.last_request >= 1.0:
+        request = None if streaming else self.request(vehicle)
+        if request is not None and now - vehicle.last_request >= 1.0:
             self._command_long(*request)
             vehicle.last_request = now
         if vehicle.intervals and now - vehicle.last_interval_request >= 0.5:
@@ -528,15 +526,15 @@ class CopterBridge(MavlinkBridge):
         autopilot: str = ARDUPILOT,
         control: str = "velocity",
         takeoff_altitude: float = 2.0,
-        max_thrust: float = 2 * 1.5 * 9.81,
+        max_thrust: float = Multicopter().max_thrust,
         prestream_time: float = OFFBOARD_PRESTREAM + 0.5,
         **kwargs,
     ):
         self.autopilot = check_choice("autopilot", autopilot, AUTOPILOTS)
         self.control = check_choice("control", control, ("velocity", "attitude"))
         self.input_name = "command" if control == "velocity" else "attitude"
-        self.guided_mode = PX4_OFFBOARD if autopilot == PX4 else COPTER_GUIDED
-        self.land_mode = PX4_LAND if autopilot == PX4 else COPTER_LAND
+        modes = COPTER_MODES[self.autopilot]
+        self.guided_mode, self.land_mode = modes.guided, modes.land
         prestream_time = check_positive("prestream_time", prestream_time, allow_zero=True)
         self.prestream_time = prestream_time if autopilot == PX4 else 0.0
         self.takeoff_altitude = check_positive("takeoff_altitude", takeoff_altitude)
@@ -615,8 +613,7 @@ class CopterBridge(MavlinkBridge):
     def safe_stop_messages(cls, target=(1, 1), autopilot: str = ARDUPILOT):
         """A copter is never disarmed in the air: it is told to land (the autopilot
         disarms after touch-down)."""
-        land = PX4_LAND if autopilot == PX4 else COPTER_LAND
-        params = set_mode_params(autopilot, land)
+        params = set_mode_params(autopilot, COPTER_MODES[autopilot].land)
         return [("command_long", *target, M.MAV_CMD_DO_SET_MODE, 0, *params, 0, 0, 0, 0)]
 
 

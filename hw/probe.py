@@ -7,6 +7,7 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from hw.bridge import LINK_STATUS_FIELDS, Phase
 from systems._util import check_positive
 
 
@@ -54,8 +55,6 @@ class LinkMonitor:
         self.bridge, self.stamps, self.period, self.stream = bridge, stamps, period, stream
 
     def line(self, root_context) -> str:
-        from hw.bridge import LINK_STATUS_FIELDS, Phase
-
         values = self.bridge.GetOutputPort("link_status").Eval(
             self.bridge.GetMyContextFromRoot(root_context)
         )

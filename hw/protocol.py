@@ -16,6 +16,7 @@ body is FRD. So north = x, east = −y, down = −z, roll = φ, pitch = −θ, y
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink import mavutil
@@ -45,6 +46,36 @@ PX4_POSCTL = px4_mode(3)
 PX4_LOITER = px4_mode(4, 3)
 PX4_LAND = px4_mode(4, 6)
 PX4_OFFBOARD = px4_mode(6)
+
+
+@dataclass(frozen=True)
+class CopterModes:
+    """A multicopter autopilot's modes: the one at boot, the guided (setpoint) one, LAND,
+    the hold its failsafe falls back to, and every mode a board accepts."""
+
+    initial: int
+    guided: int
+    land: int
+    hold: int
+    valid: tuple[int, ...]
+
+
+COPTER_MODES = {
+    ARDUPILOT: CopterModes(
+        COPTER_STABILIZE,
+        COPTER_GUIDED,
+        COPTER_LAND,
+        COPTER_LOITER,
+        (COPTER_STABILIZE, COPTER_GUIDED, COPTER_LOITER, COPTER_LAND),
+    ),
+    PX4: CopterModes(
+        PX4_POSCTL,
+        PX4_OFFBOARD,
+        PX4_LAND,
+        PX4_LOITER,
+        (PX4_POSCTL, PX4_LOITER, PX4_LAND, PX4_OFFBOARD),
+    ),
+}
 
 GUIDED_TIMEOUT = 3.0  # ArduPilot GUID_TIMEOUT [s]: stop without a new setpoint
 OFFBOARD_LOSS_TIMEOUT = 1.0  # PX4 COM_OF_LOSS_T [s]: leave OFFBOARD without setpoints

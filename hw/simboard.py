@@ -42,18 +42,11 @@ from hw.link import MavlinkLink
 from hw.protocol import (
     ARDUPILOT,
     AUTOPILOTS,
-    COPTER_GUIDED,
-    COPTER_LAND,
-    COPTER_LOITER,
-    COPTER_STABILIZE,
+    COPTER_MODES,
     GUIDED_TIMEOUT,
     OFFBOARD_LOSS_TIMEOUT,
     OFFBOARD_PRESTREAM,
     PX4,
-    PX4_LAND,
-    PX4_LOITER,
-    PX4_OFFBOARD,
-    PX4_POSCTL,
     ROVER_GUIDED,
     ROVER_HOLD,
     M,
@@ -404,18 +397,13 @@ class CopterBoard(NavigationBoard):
     def __init__(self, url: str, *, autopilot: str = ARDUPILOT, vehicle=None, **kwargs):
         self.autopilot = check_choice("autopilot", autopilot, AUTOPILOTS)
         self.model = vehicle or MulticopterVelocity()
-        if self.autopilot == PX4:
-            self.modes = (PX4_POSCTL, PX4_LOITER, PX4_LAND, PX4_OFFBOARD)
-            self.initial_mode, self.guided, self.land_mode = PX4_POSCTL, PX4_OFFBOARD, PX4_LAND
-            self.land_speed, self.land_disarm_delay = 0.7, 2.0
-        else:
-            self.modes = (COPTER_STABILIZE, COPTER_GUIDED, COPTER_LOITER, COPTER_LAND)
-            self.initial_mode, self.guided, self.land_mode = (
-                COPTER_STABILIZE,
-                COPTER_GUIDED,
-                COPTER_LAND,
-            )
-            self.land_speed, self.land_disarm_delay = 0.5, 1.0
+        modes = COPTER_MODES[self.autopilot]
+        self.modes, self.initial_mode = modes.valid, modes.initial
+        self.guided, self.land_mode, self.hold_mode = modes.guided, modes.land, modes.hold
+        # LAND_SPEED / MPC_LAND_SPEED [m/s]; disarm after touch-down [s] (COM_DISARM_LAND)
+        self.land_speed, self.land_disarm_delay = (
+            (0.7, 2.0) if self.autopilot == PX4 else (0.5, 1.0)
+        )
         self.reset_vehicle()
         super().__init__(url, **kwargs)
 
@@ -440,7 +428,7 @@ class CopterBoard(NavigationBoard):
     # --- protocol --------------------------------------------------------------------
 
     def mode_check(self, mode, now):
-        if mode == PX4_OFFBOARD and self.autopilot == PX4:
+        if mode == self.guided and self.autopilot == PX4:
             streaming = now - self.last_setpoint <= 0.5 and now - self.stream_start >= (
                 OFFBOARD_PRESTREAM
             )
@@ -458,7 +446,7 @@ class CopterBoard(NavigationBoard):
 
     def command(self, message, now):
         if message.command == M.MAV_CMD_NAV_TAKEOFF and self.autopilot == ARDUPILOT:
-            if not (self.armed and self.mode == COPTER_GUIDED and self.landed):
+            if not (self.armed and self.mode == self.guided and self.landed):
                 return M.MAV_RESULT_FAILED
             self.takeoff_altitude = float(message.param7)
             self.text(M.MAV_SEVERITY_INFO, f"Takeoff to {self.takeoff_altitude:.1f} m")
@@ -512,7 +500,7 @@ class CopterBoard(NavigationBoard):
             return hold  # GUIDED ignores setpoints until it has taken off
         age = now - self.last_setpoint
         if self.autopilot == PX4 and age > OFFBOARD_LOSS_TIMEOUT:
-            self.mode = PX4_LOITER
+            self.mode = self.hold_mode
             self.text(M.MAV_SEVERITY_CRITICAL, "Failsafe: offboard signal lost, holding")
             return hold
         if age > GUIDED_TIMEOUT:

@@ -237,11 +237,13 @@ def test_motor_identification_and_speed_loop_through_the_board(capsys):
     assert main(["hw", "motor-identify", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)["metrics"]
     # DcMotor(a = 5, b = 10) behind a 20 ms board delay, sampled at 100 Hz over UDP in
-    # real time: stretched loop periods (up to ~5 ms, see bench hw) shift the two
-    # crossing times of the fit, so τ is good to ~10 % here (0.197–0.210 s seen).
+    # real time. Smith's two-point fit trades τ against θ when the sampled crossing times
+    # shift (τ 0.193–0.206 s, θ 0.015–0.028 s seen); their sum, the 63 % time, is held to
+    # τ + board delay + ~half a telemetry period (0.2 + 0.02 + 0.005 s; 0.221–0.222 seen).
     assert m["gain"] == pytest.approx(2.0, rel=0.02)
     assert m["time_constant_s"] == pytest.approx(0.2, rel=0.1)
-    assert 0.015 < m["delay_s"] < 0.06
+    assert m["time_constant_s"] + m["delay_s"] == pytest.approx(0.225, abs=0.012)
+    assert 0.01 < m["delay_s"] < 0.06
     assert main(["hw", "motor-speed-control", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)["metrics"]
     assert abs(m["static_error_ratio"]) < 1e-3 and m["overshoot_percent"] < 5.0

@@ -20,8 +20,7 @@ from systems.controllers.mission import MakeSimulatedCopter, VelocityMission
 from systems.controllers.waypoints import WaypointFollower
 from systems.plants import DcMotor, Plant, Unicycle
 
-TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it
-LOOP_PERIOD = TICK  # the wall-clock probe's period in hardware sessions [s]
+TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it; the probe's period
 """Sessions are paced tick by tick (``Session.simulate(realtime=TICK)``). Off the grid,
 an event would fire at the wall time of the tick before it (with Drake's own pacing, which
 sleeps after a step's publishes, a 1/64 s logger next to a 100 Hz probe gave 5.6 ms median
@@ -40,11 +39,11 @@ class _Vehicle:
             return
         hw = session.hardware
         link = MavlinkLink(hw.url, signing_key=hw.signing_key, log=hw.tlog)
-        monitor = LinkMonitor(None, self.stamps, LOOP_PERIOD, session.progress_stream)
+        monitor = LinkMonitor(None, self.stamps, TICK, session.progress_stream)
         self.system = builder.AddSystem(bridge(link, on_statustext=monitor.statustext))
         monitor.bridge = self.system
         session.monitor = monitor
-        builder.AddSystem(WallClockProbe(self.stamps, period=LOOP_PERIOD))
+        builder.AddSystem(WallClockProbe(self.stamps, period=TICK))
         self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
 
     @property
@@ -57,7 +56,7 @@ class _Vehicle:
         if self.status is None:
             return
         link_status = self.status.FindLog(context).data().T
-        metrics.update(jitter_stats(self.stamps, LOOP_PERIOD))
+        metrics.update(jitter_stats(self.stamps, TICK))
         metrics["link_losses"] = int(np.count_nonzero(np.diff(link_status[:, 6]) > 0))
         metrics["armed_at_end"] = bool(link_status[-1, 1])
         vehicle = self.system.vehicle_state(self.system.GetMyContextFromRoot(context))
