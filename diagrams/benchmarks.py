@@ -429,8 +429,8 @@ def bench_mpc(session: Session) -> dict:
 @benchmark("hw")
 def bench_hw(session: Session) -> dict:
     """The bridge's own cost per step (receive + setpoint) with the simulated board
-    streaming, the 100 Hz loop's period jitter in a real-time run, and the pymavlink
-    round trip on loopback measured in the same run."""
+    streaming, in the paced 100 Hz loop and back to back (hot), the loop's period jitter,
+    and the pymavlink round trip on loopback measured in the same run."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
@@ -485,23 +485,32 @@ def bench_hw(session: Session) -> dict:
     builder.AddSystem(WallClockProbe(stamps, period=0.01))
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    session.quiet().simulate(diagram, context, 6.0, realtime=0.01)  # as `modelfirst hw` paces
+    try:
+        session.quiet().simulate(diagram, context, 6.0, realtime=0.01)  # as `modelfirst hw`
+        paced, paced_stamps = len(receive_costs), len(stamps)
+        # 3. The same steps back to back (unpaced, 2 s of simulated time): the hot cost.
+        Simulator(diagram, context).AdvanceTo(8.0)
+    finally:
+        board.terminate()
+        board.wait(timeout=10)
+        bridge.link.close()
     session.progress(1.0, "bench hw")
-    steady = slice(300, None)  # after the handshake (3 s at 100 Hz)
-    costs = np.array(receive_costs[steady]) + np.array(
-        send_costs[steady][: len(receive_costs[steady])]
-    )
-    board.terminate()
-    board.wait(timeout=10)
-    bridge.link.close()
-    jitter = jitter_stats(stamps[300:], 0.01)
+
+    def step_costs(steps):
+        n = min(len(receive_costs[steps]), len(send_costs[steps]))
+        return (np.array(receive_costs[steps][:n]) + np.array(send_costs[steps][:n])) * 1e6
+
+    costs = step_costs(slice(300, paced))  # after the handshake (3 s at 100 Hz)
+    hot = step_costs(slice(paced, None))
+    jitter = jitter_stats(stamps[300:paced_stamps], 0.01)
     return {
         "benchmark": "hw",
         "rows": [
             {
                 "case": "rover bridge, 100 Hz, simulated board on loopback",
-                "bridge_step_median_us": float(np.median(costs) * 1e6),
-                "bridge_step_p99_us": float(np.percentile(costs, 99) * 1e6),
+                "bridge_step_median_us": float(np.median(costs)),
+                "bridge_step_p99_us": float(np.percentile(costs, 99)),
+                "bridge_step_hot_median_us": float(np.median(hot)),
                 **jitter,
                 "baseline": "pymavlink round trip on loopback (heartbeat → ack), 1 kHz",
                 "round_trip_median_us": float(np.median(trips) * 1e6),

@@ -23,12 +23,15 @@ with severity) and handed to ``on_statustext``.
 
 Receiving happens in a periodic unrestricted update (non-blocking poll, the
 vehicle's state goes into abstract state); sending happens in publish events:
-the heartbeat at 1 Hz **only while the command is finite** (the MAVLink guide:
-a heartbeat must mean the controller is healthy), setpoints at
-``setpoint_rate`` in the phase ACTIVE (and, for PX4, a zero setpoint while the
-mode is being requested) while the command is finite — a non-finite command
-stops the stream so the autopilot's own timeout (GUID_TIMEOUT, COM_OF_LOSS_T)
-takes over. Requests (mode, arming, take-off, landing, message intervals) go
+the heartbeat at 1 Hz **only while the controller is healthy** (the MAVLink
+guide: a heartbeat must mean it), setpoints at ``setpoint_rate`` in the phase
+ACTIVE (and, for PX4, a stop setpoint while the mode is being requested) while
+it is healthy. Healthy means a finite command and, when the optional input
+``controller_ok`` is connected, a value above 0.5 there: wire it to what knows
+that the command is fresh and sound (an MPC's status, an estimator's
+consistency check, the watchdog of a network-fed command). Otherwise the
+stream stops so the autopilot's own timeout (GUID_TIMEOUT, COM_OF_LOSS_T) takes
+over. Requests (mode, arming, take-off, landing, message intervals) go
 as COMMAND_LONG and are re-sent every second until COMMAND_ACK accepts:
 DENIED / FAILED answers are counted as denials, TEMPORARILY_REJECTED ones as
 rejections, and both are retried. After ``link_loss_heartbeats`` missed
@@ -256,6 +259,7 @@ class MavlinkBridge(LeafSystem):
         self.loss_timeout = float(link_loss_heartbeats)  # heartbeats are 1 Hz
         self.target = (target_system, target_component)
         self._command = self.DeclareVectorInputPort(self.input_name, self.input_size)
+        self._controller_ok = self.DeclareVectorInputPort("controller_ok", 1)
         self.declare_profile_inputs()
         self._vehicle = self.DeclareAbstractState(AbstractValue.Make(VehicleState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
@@ -296,7 +300,8 @@ class MavlinkBridge(LeafSystem):
         raise NotImplementedError
 
     def stop_setpoint(self, vehicle: VehicleState) -> tuple:
-        """The setpoint that stops the vehicle (zero input)."""
+        """The zero-input setpoint (zero velocity; for attitude control level with zero
+        thrust), streamed only before and while arming, on the ground (PX4)."""
         return self.setpoint(np.zeros(self.input_size), vehicle)
 
     def after_arming(self) -> Phase:
@@ -424,7 +429,11 @@ class MavlinkBridge(LeafSystem):
     # --- send (publish) -------------------------------------------------------------
 
     def _healthy_command(self, context):
-        """The command, or None when it is not finite (the controller is unhealthy)."""
+        """The command, or None when the controller is unhealthy: a non-finite command,
+        or ``controller_ok`` (when connected) at or below 0.5."""
+        ok = self._controller_ok
+        if ok.HasValue(context) and not ok.Eval(context)[0] > 0.5:
+            return None
         command = self._command.Eval(context)
         return command if all(math.isfinite(c) for c in command) else None
 
@@ -572,12 +581,6 @@ class CopterBridge(MavlinkBridge):
             -yaw_rate,
             level,
         )
-
-    def stop_setpoint(self, vehicle):
-        if self.control == "velocity":
-            return super().stop_setpoint(vehicle)
-        hover = (0.0, 0.0, 0.0, 0.5 * self.max_thrust)
-        return self.setpoint(np.array(hover), vehicle)
 
     def after_arming(self):
         return Phase.ACTIVE if self.autopilot == PX4 else Phase.TAKEOFF

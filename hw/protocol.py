@@ -78,6 +78,7 @@ COPTER_MODES = {
 }
 
 GUIDED_TIMEOUT = 3.0  # ArduPilot GUID_TIMEOUT [s]: stop without a new setpoint
+GCS_FAILSAFE_TIMEOUT = 5.0  # ArduPilot FS_GCS_TIMEOUT [s]: GCS heartbeats missing -> failsafe
 OFFBOARD_LOSS_TIMEOUT = 1.0  # PX4 COM_OF_LOSS_T [s]: leave OFFBOARD without setpoints
 OFFBOARD_PRESTREAM = 1.0  # [s] of setpoints PX4 wants before accepting OFFBOARD
 

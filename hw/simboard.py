@@ -43,6 +43,7 @@ from hw.protocol import (
     ARDUPILOT,
     AUTOPILOTS,
     COPTER_MODES,
+    GCS_FAILSAFE_TIMEOUT,
     GUIDED_TIMEOUT,
     OFFBOARD_LOSS_TIMEOUT,
     OFFBOARD_PRESTREAM,
@@ -86,6 +87,8 @@ class Board:
     autopilot = ARDUPILOT
     modes: tuple[int, ...] = (0,)
     initial_mode = 0
+    guided: int | None = None  # the mode that takes setpoints
+    gcs_failsafe_mode: int | None = None  # entered after GCS_FAILSAFE_TIMEOUT without heartbeat
     streams: ClassVar[dict[str, float]] = {}
     step_size = 0.005  # integration sub-step [s]
 
@@ -121,6 +124,7 @@ class Board:
         self.armed = False
         self.armed_at = -np.inf
         self.last_setpoint = -np.inf
+        self.last_gcs_heartbeat = np.inf  # the failsafe is armed by a first heartbeat
         self.boot_time = now
         self._clock = None
         self._next_heartbeat = now
@@ -214,6 +218,8 @@ class Board:
             mode = int(message.custom_mode)
             if self.mode_check(mode, now) == M.MAV_RESULT_ACCEPTED:
                 self.set_mode(mode, now)
+        elif kind == "HEARTBEAT" and message.type == M.MAV_TYPE_GCS:
+            self.last_gcs_heartbeat = now
         else:
             self.setpoint(message, now)
 
@@ -249,6 +255,11 @@ class Board:
         dt = 0.0 if self._clock is None else now - self._clock
         self._clock = now
         self.integrate(dt, now)
+        silent = now - self.last_gcs_heartbeat > GCS_FAILSAFE_TIMEOUT
+        failsafe = self.gcs_failsafe_mode is not None and self.mode == self.guided
+        if silent and self.armed and failsafe:
+            self.mode = self.gcs_failsafe_mode
+            self.text(M.MAV_SEVERITY_CRITICAL, "GCS failsafe: no heartbeat from the GCS")
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
             armed = M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
@@ -345,6 +356,8 @@ class RoverBoard(NavigationBoard):
     mav_type = M.MAV_TYPE_GROUND_ROVER
     modes = (ROVER_HOLD, ROVER_GUIDED)
     initial_mode = ROVER_HOLD
+    guided = ROVER_GUIDED
+    gcs_failsafe_mode = ROVER_HOLD  # FS_GCS_ENABLE = 1 (Hold)
 
     def __init__(self, url: str, *, robot: Unicycle | None = None, **kwargs):
         self.robot = robot or Unicycle()
@@ -400,6 +413,9 @@ class CopterBoard(NavigationBoard):
         modes = COPTER_MODES[self.autopilot]
         self.modes, self.initial_mode = modes.valid, modes.initial
         self.guided, self.land_mode, self.hold_mode = modes.guided, modes.land, modes.hold
+        # ArduPilot FS_GCS_ENABLE = 5 (Land); PX4's data-link action is off by default
+        # (NAV_DLL_ACT = 0): COM_OF_LOSS_T covers OFFBOARD.
+        self.gcs_failsafe_mode = None if self.autopilot == PX4 else self.land_mode
         # LAND_SPEED / MPC_LAND_SPEED [m/s]; disarm after touch-down [s] (COM_DISARM_LAND)
         self.land_speed, self.land_disarm_delay = (
             (0.7, 2.0) if self.autopilot == PX4 else (0.5, 1.0)

@@ -18,6 +18,7 @@ from hw.protocol import (
     PX4_LOITER,
     PX4_OFFBOARD,
     ROVER_GUIDED,
+    ROVER_HOLD,
     M,
     custom_mode_from_params,
     euler_to_quaternion,
@@ -28,7 +29,7 @@ from hw.protocol import (
 from hw.simboard import HOME, CopterBoard, Faults, RoverBoard
 
 PORTS = itertools.count(14600)
-Rig = collections.namedtuple("Rig", "board bridge command simulator log context land")
+Rig = collections.namedtuple("Rig", "board bridge command simulator log context land ok")
 TELEMETRY = {name: k for k, name in enumerate(TELEMETRY_FIELDS)}
 
 
@@ -69,9 +70,11 @@ def rig(tmp_path):
         command = builder.AddSystem(Command(command))
         builder.Connect(command.get_output_port(), bridge.get_input_port(0))
         land = None
-        if bridge.num_input_ports() > 1:
+        if bridge.HasInputPort("land"):
             land = builder.AddSystem(Command([0.0]))
             builder.Connect(land.get_output_port(), bridge.GetInputPort("land"))
+        ok = builder.AddSystem(Command([1.0]))
+        builder.Connect(ok.get_output_port(), bridge.GetInputPort("controller_ok"))
         status = LogVectorOutput(bridge.GetOutputPort("link_status"), builder, 0.25)
         diagram = builder.Build()
         context = diagram.CreateDefaultContext()
@@ -86,6 +89,7 @@ def rig(tmp_path):
             lambda: status.FindLog(context).data().T,
             context,
             land,
+            ok,
         )
 
     yield make
@@ -124,14 +128,22 @@ def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
     assert phase(r.log) == Phase.LINK_LOST and not r.board.armed
 
 
-def test_non_finite_commands_stop_heartbeat_and_setpoints(rig):
+def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
     r.command.value = np.array([np.nan, 0.0])
     r.simulator.AdvanceTo(3.2)  # let a setpoint already in flight land
     sent = r.board.setpoints
     r.simulator.AdvanceTo(4.5)
-    assert r.board.setpoints == sent  # nothing streamed while the controller is unhealthy
+    assert r.board.setpoints == sent  # nothing streamed while the command is not finite
+    r.command.value = np.array([0.3, 0.2])
+    r.ok.value = np.array([0.0])  # finite, but its source says it is stale
+    r.simulator.AdvanceTo(9.5)
+    assert r.board.setpoints == sent
+    # No heartbeat either since t = 3 s: the board's GCS failsafe (5 s) put it in HOLD,
+    # and the bridge does not take control back.
+    assert r.board.mode == ROVER_HOLD and phase(r.log) == Phase.OVERRIDDEN
+    assert "GCS failsafe: no heartbeat from the GCS" in r.board.statustexts
 
 
 def test_arming_denial_is_counted_and_retried(rig):
