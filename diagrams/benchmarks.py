@@ -486,7 +486,9 @@ def bench_hw(session: Session) -> dict:
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     try:
-        session.quiet().simulate(diagram, context, 6.0, realtime=0.01)  # as `modelfirst hw`
+        paced_session = session.quiet()
+        paced_session.idle = bridge.link.prefetch  # as `modelfirst hw` runs it
+        paced_session.simulate(diagram, context, 6.0, realtime=0.01)
         paced, paced_stamps = len(receive_costs), len(stamps)
         # 3. The same steps back to back (unpaced, 2 s of simulated time): the hot cost.
         Simulator(diagram, context).AdvanceTo(8.0)

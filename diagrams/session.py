@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TextIO
 
@@ -35,6 +36,7 @@ class Session:
     progress_stream: TextIO | None = None
     hardware: HardwareLink | None = None  # set by `modelfirst hw`: drive the real (or sim) board
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
+    idle: Callable[[], None] | None = None  # called while a real-time run waits (link prefetch)
     _last: int = field(default=-1, repr=False)
 
     def progress(self, fraction: float, label: str = "") -> None:
@@ -96,7 +98,8 @@ class Session:
                 if (wait := target - time.perf_counter() - SPIN) > 0:
                     time.sleep(wait)
                 while time.perf_counter() < target:
-                    pass
+                    if self.idle is not None:
+                        self.idle()
                 simulator.AdvanceTo(k * realtime)
                 if k % per_second == 0:
                     self._status(context, k / ticks, label)

@@ -73,6 +73,7 @@ class MavlinkLink:
         self.mav = self.connection.mav
         self.log = TelemetryLog(log) if log is not None else None
         self.rejected = 0  # unsigned / badly signed messages dropped
+        self._prefetched: list = []
         self.signing = signing_key is not None
         if signing_key is not None:
             self.connection.setup_signing(
@@ -89,8 +90,18 @@ class MavlinkLink:
             self.log.write(message.get_msgbuf())
         return message
 
+    def prefetch(self, limit: int = 200):
+        """Read and parse what has arrived, for the next :meth:`poll` (a real-time loop
+        calls it while it waits for its tick, so the tick does not pay for parsing)."""
+        self._prefetched.extend(self._read(limit))
+
     def poll(self, limit: int = 200) -> list:
-        """Every message waiting (up to ``limit``), without blocking; bad frames are counted."""
+        """Every message waiting (up to ``limit``, after the prefetched ones), without
+        blocking; bad frames are counted."""
+        messages, self._prefetched = self._prefetched, []
+        return messages + self._read(limit)
+
+    def _read(self, limit) -> list:
         messages = []
         for _ in range(limit):
             try:
