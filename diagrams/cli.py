@@ -48,7 +48,7 @@ def _print_bench(payload):
 
 def _simboard(args) -> int:
     from hw.link import load_signing_key
-    from hw.simboard import BOARDS
+    from hw.simboard import BOARDS, Faults
 
     if args.vehicle not in BOARDS:
         raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: {', '.join(BOARDS)}")
@@ -57,12 +57,23 @@ def _simboard(args) -> int:
         raise ValueError(f"--listen expects udp:HOST:PORT; found {args.listen!r}")
     key = load_signing_key(args.signing_key) if args.signing_key else None
     options = {"autopilot": args.autopilot} if args.vehicle == "copter" else {}
+    faults = Faults(
+        drop_rate=args.drop_rate,
+        latency=args.latency,
+        frozen=args.frozen,
+        garbage=args.garbage,
+        deny_arming=args.deny_arming,
+    )
     board = BOARDS[args.vehicle](
-        f"udpin:{address}", signing_key=key, require_signing=key is not None, **options
+        f"udpin:{address}",
+        signing_key=key,
+        require_signing=key is not None,
+        faults=faults,
+        **options,
     )
     print(f"simulated {args.vehicle} listening on {address} (Ctrl-C to stop)", file=sys.stderr)
     try:
-        board.serve(args.duration)
+        board.serve(args.duration, reboot_at=args.reboot_at)
     except KeyboardInterrupt:
         pass
     finally:
@@ -97,6 +108,13 @@ def _parser():
     )
     p_hw.add_argument("--duration", type=float, help="seconds")
     p_hw.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing passphrase file")
+    p_hw.add_argument(
+        "--board-fault",
+        action="append",
+        default=[],
+        metavar="NAME[=VALUE]",
+        help="a simboard fault option for the simulated board (drop-rate=0.2, reboot-at=8, ...)",
+    )
     p_hw.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_hw.add_argument("--out", metavar="DIR", help="report, session.tlog and arrays.npz")
     p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
@@ -111,6 +129,15 @@ def _parser():
     p_board.add_argument(
         "--duration", type=float, default=None, help="seconds (default: until Ctrl-C)"
     )
+    faults = p_board.add_argument_group("fault injection")
+    faults.add_argument("--drop-rate", type=float, default=0.0, help="fraction of messages lost")
+    faults.add_argument("--latency", type=float, default=0.0, help="seconds added per message")
+    faults.add_argument(
+        "--garbage", type=float, default=0.0, help="probability of 16 random bytes per message"
+    )
+    faults.add_argument("--frozen", action="store_true", help="telemetry never updates")
+    faults.add_argument("--deny-arming", action="store_true", help="every pre-arm check fails")
+    faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot once after S seconds")
     p_bench = sub.add_parser("bench", help="run a benchmark (medians, same-run baseline)")
     p_bench.add_argument("name", help=f"one of: {', '.join(benchmarks())}")
     p_bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -148,6 +175,7 @@ def main(argv=None) -> int:
                 duration=args.duration,
                 out=args.out,
                 signing_key_file=args.signing_key,
+                faults=args.board_fault,
             )
             printer = _print_run
         elif args.command in ("run", "plan"):

@@ -100,14 +100,17 @@ def _safe_stop(url: str, bridge, autopilot: str, signing_key=None):
     link.close()
 
 
-def _wait_for_heartbeat(url: str, key, timeout: float = 30.0):
-    """Block until the board at ``url`` answers (a process takes a second or two to start)."""
+def _wait_for_heartbeat(url: str, key, timeout: float = 30.0, process=None):
+    """Block until the board at ``url`` answers (a process takes a second or two to
+    start); give up at once if its ``process`` has exited."""
     from hw.link import MavlinkLink
 
     link = MavlinkLink(url, signing_key=key)
     deadline = time.monotonic() + timeout
     try:
         while time.monotonic() < deadline:
+            if process is not None and process.poll() is not None:
+                raise RuntimeError(f"the simulated board exited (code {process.returncode})")
             link.send("heartbeat", 6, 8, 0, 0, 4)
             end = time.monotonic() + 0.2
             while time.monotonic() < end:
@@ -118,10 +121,11 @@ def _wait_for_heartbeat(url: str, key, timeout: float = 30.0):
         link.close()
 
 
-def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=None):
+def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=None, faults=()):
     """``modelfirst simboard`` as its own process on a free loopback port, once it
-    answers; returns (the process, the URL to connect to). Its stderr is kept and
-    shown if it does not come up."""
+    answers; returns (the process, the URL to connect to). ``faults`` are simboard
+    fault options without their dashes (``"drop-rate=0.2"``, ``"deny-arming"``). Its
+    stderr is kept and shown if it does not come up."""
     from hw.link import load_signing_key
 
     port = _free_udp_port()
@@ -139,25 +143,33 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
     ]
     if signing_key_file is not None:
         command += ["--signing-key", str(signing_key_file)]
+    for fault in faults:
+        name, _, value = fault.partition("=")
+        command += [f"--{name}", value] if value else [f"--{name}"]
     board_log = tempfile.TemporaryFile()
     board = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=board_log)
     connect = f"udpout:127.0.0.1:{port}"
     try:
-        _wait_for_heartbeat(connect, load_signing_key(signing_key_file))
+        _wait_for_heartbeat(connect, load_signing_key(signing_key_file), process=board)
     except RuntimeError as error:
+        exited = board.poll() is not None  # its options were refused
         board.kill()
         board_log.seek(0)
-        tail = board_log.read().decode(errors="replace")[-2000:]
-        raise RuntimeError(f"{error}; the board process said:\n{tail}") from None
+        tail = board_log.read().decode(errors="replace")[-2000:].strip()
+        message = f"{error}; the board process said:\n{tail}"
+        raise (ValueError(message) if exited else RuntimeError(message)) from None
     return board, connect
 
 
-def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing_key_file=None):
+def hw_command(
+    name, pairs=(), *, connect=None, duration=None, out=None, signing_key_file=None, faults=()
+):
     """``modelfirst hw``: a scenario through the MAVLink bridge, in real time.
 
     Without ``connect`` the simulated board is started as its own process
     (``modelfirst simboard``) on a free loopback port, so every session can be
-    rehearsed with the timing of a real link. While it runs, a status line (phase, link,
+    rehearsed with the timing of a real link; ``faults`` go to that board (see
+    :func:`start_simulated_board`). While it runs, a status line (phase, link,
     loop rate, jitter) and the autopilot's STATUSTEXT messages go to stderr. At the end,
     on an error or on Ctrl-C the vehicle is stopped safely as its profile requires
     (rover, motor: zero command, then disarm; copter: LAND, never a disarm in the air);
@@ -179,7 +191,9 @@ def hw_command(name, pairs=(), *, connect=None, duration=None, out=None, signing
     autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
-        board, connect = start_simulated_board(BOARDS[name], autopilot, signing_key_file)
+        board, connect = start_simulated_board(BOARDS[name], autopilot, signing_key_file, faults)
+    elif faults:
+        raise ValueError("--board-fault needs the simulated board (no --connect)")
     tlog = str(Path(out) / "session.tlog") if out is not None else None
     session = cli_session(meshcat=False)
     session.hardware = HardwareLink(connect, key, tlog)

@@ -57,7 +57,7 @@ from hw.protocol import (
     rotate_yaw,
     world_to_ned,
 )
-from systems._util import check_choice
+from systems._util import check_choice, check_positive
 from systems.estimators.kalman import rk4_step
 from systems.plants import DcMotor, Multicopter, MulticopterVelocity, Unicycle
 
@@ -72,6 +72,12 @@ class Faults:
     frozen: bool = False  # telemetry stops updating
     garbage: float = 0.0  # probability that 16 random bytes precede a message
     deny_arming: bool = False  # every arming request fails its pre-arm check
+
+    def __post_init__(self):
+        for name in ("drop_rate", "garbage"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1]; found {getattr(self, name)}")
+        check_positive("latency", self.latency, allow_zero=True)
 
 
 class Board:
@@ -278,10 +284,15 @@ class Board:
     def reset_vehicle(self):
         """After a reboot: the vehicle's own state (default: none)."""
 
-    def serve(self, duration: float | None = None, period: float = 0.005):
-        """Step every ``period`` [s] (wall clock) until ``duration`` or :meth:`stop`."""
-        end = None if duration is None else time.monotonic() + duration
+    def serve(self, duration=None, period: float = 0.005, *, reboot_at=None, downtime=2.0):
+        """Step every ``period`` [s] (wall clock) until ``duration`` [s] or :meth:`stop`;
+        with ``reboot_at`` [s], :meth:`reboot` once then (for ``downtime`` [s])."""
+        start = time.monotonic()
+        end = None if duration is None else start + duration
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
+            if reboot_at is not None and time.monotonic() - start >= reboot_at:
+                self.reboot(downtime)
+                reboot_at = None
             self.step()
             self._stop.wait(period)
 

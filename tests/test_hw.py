@@ -402,3 +402,17 @@ def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
     assert not flown["armed_at_end"] and flown["link_losses"] == 0
     assert "Land complete, disarmed" in flown["statustext"]
     assert "LANDED" in captured.err and "loop=" in captured.err  # the live status lines
+
+
+def test_board_faults_reach_the_simulated_board_process(capsys):
+    import json
+
+    from diagrams.cli import main
+
+    hw = ["hw", "rover-square", "--duration", "4", "--board-fault", "deny-arming", "--json"]
+    assert main(hw) == 0
+    m = json.loads(capsys.readouterr().out)["metrics"]
+    assert m["distance_m"] == 0.0 and not m["armed_at_end"]  # never armed, never moved
+    assert "PreArm: check failed (injected fault)" in m["statustext"]
+    assert main(["hw", "rover-square", "--board-fault", "drop-rate=2"]) == 2
+    assert "drop_rate must be in [0, 1]; found 2.0" in capsys.readouterr().err
