@@ -8,8 +8,10 @@ names its baseline so the ratio is meaningful.
 from __future__ import annotations
 
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from pydrake.symbolic import MakeVectorVariable
@@ -428,29 +430,36 @@ def bench_mpc(session: Session) -> dict:
 
 @benchmark("hw")
 def bench_hw(session: Session) -> dict:
-    """The bridge's own cost per step (receive + setpoint) with the simulated board
-    streaming, in the paced 100 Hz loop and back to back (hot), the loop's period jitter,
-    and the pymavlink round trip on loopback measured in the same run."""
+    """The bridge's own cost per step (receive + setpoint, with the session's .tlog) with
+    the simulated board streaming, in the paced 100 Hz loop and back to back (hot); how
+    long a setpoint waits for the link's writer thread; the loop's period jitter; and,
+    measured in the same run, the pymavlink round trip on loopback and the jitter of the
+    same pacer driving nothing but a probe (what the machine allows)."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
+    from pymavlink import mavutil
 
     from diagrams.commands import _free_udp_port, start_simulated_board
     from hw.bridge import RoverBridge
     from hw.link import MavlinkLink
     from hw.probe import WallClockProbe, jitter_stats
+    from hw.protocol import M
 
-    # 1. pymavlink round trip: a heartbeat out, a COMMAND_ACK back, 1 kHz pacing.
+    # 1. The pymavlink round trip (its own encode, send, parse): a heartbeat out, a
+    #    COMMAND_ACK back, 1 kHz pacing.
     port = _free_udp_port()
-    echo = MavlinkLink(f"udpin:127.0.0.1:{port}", source_system=1)
-    client = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    echo = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=1, dialect="ardupilotmega"
+    )
+    client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="ardupilotmega")
     trips = []
     for k in range(600):
         start = time.perf_counter()
-        client.send("heartbeat", 6, 8, 0, 0, 4)
-        while not echo.poll():
+        client.mav.heartbeat_send(6, 8, 0, 0, 4)
+        while echo.recv_msg() is None:
             pass
-        echo.send("command_ack", 0, 0)
-        while not client.poll():
+        echo.mav.command_ack_send(0, 0)
+        while client.recv_msg() is None:
             pass
         trips.append(time.perf_counter() - start)
         while time.perf_counter() - start < 1e-3:
@@ -476,7 +485,24 @@ def bench_hw(session: Session) -> dict:
             send_costs.append(time.perf_counter() - start)
 
     board, url = start_simulated_board("rover")  # its own process, as in `modelfirst hw`
-    bridge = TimedBridge(MavlinkLink(url), setpoint_rate=100.0)
+    tlog = tempfile.TemporaryDirectory()  # a session logs everything: so does the benchmark
+    link = MavlinkLink(url, log=Path(tlog.name) / "bench.tlog")
+    # When each setpoint is queued (send) and when the writer thread has written it.
+    queued, written = [], []
+    send, write = link.send, link._write
+
+    def timed_send(name, *fields):
+        if name == "set_position_target_local_ned":
+            queued.append(time.perf_counter())
+        return send(name, *fields)
+
+    def timed_write(frame):
+        write(frame)
+        if int.from_bytes(frame[7:10], "little") == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            written.append(time.perf_counter())
+
+    link.send, link._write = timed_send, timed_write
+    bridge = TimedBridge(link, setpoint_rate=100.0)
     builder = DiagramBuilder()
     builder.AddSystem(bridge)
     command = builder.AddSystem(ConstantVectorSource([0.2, 0.1]))
@@ -486,16 +512,25 @@ def bench_hw(session: Session) -> dict:
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     try:
-        paced_session = session.quiet()
-        paced_session.idle = bridge.link.prefetch  # as `modelfirst hw` runs it
-        paced_session.simulate(diagram, context, 6.0, realtime=0.01)
-        paced, paced_stamps = len(receive_costs), len(stamps)
+        # The same pacer with nothing but a probe, the board running: the machine's jitter.
+        bare_stamps: list = []
+        bare = DiagramBuilder()
+        bare.AddSystem(WallClockProbe(bare_stamps, period=0.01))
+        bare = bare.Build()
+        session.quiet().simulate(bare, bare.CreateDefaultContext(), 3.0, realtime=0.01)
+        bridge_context = bridge.GetMyContextFromRoot(context)
+        paced_session = Session(  # idle as `modelfirst hw` sets it; a progress bar
+            progress_stream=session.progress_stream, idle=lambda root: bridge.idle(bridge_context)
+        )
+        paced_session.simulate(diagram, context, 10.0, realtime=0.01, label="bench hw: paced loop")
+        paced, paced_stamps, paced_setpoints = len(receive_costs), len(stamps), len(queued)
         # 3. The same steps back to back (unpaced, 2 s of simulated time): the hot cost.
-        Simulator(diagram, context).AdvanceTo(8.0)
+        Simulator(diagram, context).AdvanceTo(12.0)
     finally:
         board.terminate()
         board.wait(timeout=10)
         bridge.link.close()
+        tlog.cleanup()
     session.progress(1.0, "bench hw")
 
     def step_costs(steps):
@@ -505,6 +540,7 @@ def bench_hw(session: Session) -> dict:
     costs = step_costs(slice(300, paced))  # after the handshake (3 s at 100 Hz)
     hot = step_costs(slice(paced, None))
     jitter = jitter_stats(stamps[300:paced_stamps], 0.01)
+    to_wire = (np.array(written[:paced_setpoints]) - np.array(queued[:paced_setpoints])) * 1e6
     return {
         "benchmark": "hw",
         "rows": [
@@ -513,7 +549,11 @@ def bench_hw(session: Session) -> dict:
                 "bridge_step_median_us": float(np.median(costs)),
                 "bridge_step_p99_us": float(np.percentile(costs, 99)),
                 "bridge_step_hot_median_us": float(np.median(hot)),
+                "setpoint_to_wire_median_us": float(np.median(to_wire)),
+                "setpoint_to_wire_p99_us": float(np.percentile(to_wire, 99)),
                 **jitter,
+                "bare_pacer_jitter_median_ms": jitter_stats(bare_stamps, 0.01)["jitter_median_ms"],
+                "bare_pacer_jitter_p99_ms": jitter_stats(bare_stamps, 0.01)["jitter_p99_ms"],
                 "baseline": "pymavlink round trip on loopback (heartbeat → ack), 1 kHz",
                 "round_trip_median_us": float(np.median(trips) * 1e6),
                 "round_trip_p99_us": float(np.percentile(trips, 99) * 1e6),

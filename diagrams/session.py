@@ -36,7 +36,7 @@ class Session:
     progress_stream: TextIO | None = None
     hardware: HardwareLink | None = None  # set by `modelfirst hw`: drive the real (or sim) board
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
-    idle: Callable[[], None] | None = None  # called while a real-time run waits (link prefetch)
+    idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
     _last: int = field(default=-1, repr=False)
 
     def progress(self, fraction: float, label: str = "") -> None:
@@ -77,10 +77,11 @@ class Session:
         sessions; every periodic event of the diagram must be a multiple of the
         tick): each ``AdvanceTo(k·tick)`` starts when the wall clock reaches
         ``k·tick``, after a sleep that stops ``SPIN`` short of it and a spin for the
-        rest. Unlike Drake's own pacing, which sleeps *after* a step's publish
-        events, the publishes of ``k·tick`` then happen at that wall time, and a
-        core that spun is awake and warm. With a :attr:`monitor`, a status line goes
-        to the progress stream every second.
+        rest, which calls :attr:`idle` with the root context over and over (a bridge
+        parses what arrives and rehearses its step there). Unlike Drake's own pacing,
+        which sleeps *after* a step's publish events, the publishes of ``k·tick`` then
+        happen at that wall time, and a core that spun is awake and warm. With a
+        :attr:`monitor`, a status line goes to the progress stream every second.
         """
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
@@ -99,7 +100,7 @@ class Session:
                     time.sleep(wait)
                 while time.perf_counter() < target:
                     if self.idle is not None:
-                        self.idle()
+                        self.idle(context)
                 simulator.AdvanceTo(k * realtime)
                 if k % per_second == 0:
                     self._status(context, k / ticks, label)

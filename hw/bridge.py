@@ -46,7 +46,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from copy import copy
+from copy import copy, deepcopy
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -349,8 +349,13 @@ class MavlinkBridge(LeafSystem):
 
     def _receive(self, context, state):
         vehicle = state.get_mutable_abstract_state(self._vehicle).get_mutable_value()  # a clone
-        now = self.clock()
-        for message in self.link.poll():
+        for request in self._update(vehicle, self.link.poll(), self.clock(), context):
+            self._command_long(*request)
+
+    def _update(self, vehicle: VehicleState, messages, now: float, context) -> list[tuple]:
+        """Apply received messages, then advance the state machine (both in place);
+        returns the COMMAND_LONGs ``(command, p1, ...)`` to send. No I/O."""
+        for message in messages:
             kind = message.get_type()
             if kind == "HEARTBEAT":
                 if message.get_srcSystem() == self.target[0] and message.type != M.MAV_TYPE_GCS:
@@ -376,7 +381,7 @@ class MavlinkBridge(LeafSystem):
             else:
                 decode_telemetry(message, vehicle.telemetry)
         vehicle.ever_armed = vehicle.ever_armed or vehicle.armed
-        self._advance(vehicle, now, context)
+        return self._advance(vehicle, now, context)
 
     def mode_ok(self, vehicle) -> bool:
         return self.guided_mode is None or vehicle.mode == self.guided_mode
@@ -386,13 +391,14 @@ class MavlinkBridge(LeafSystem):
             vehicle.phase, vehicle.phase_since = phase, now
             vehicle.last_request, vehicle.accepted = -np.inf, frozenset()
 
-    def _advance(self, vehicle: VehicleState, now: float, context):
-        """The connection state machine (in place); requests are re-sent every second."""
+    def _advance(self, vehicle: VehicleState, now: float, context) -> list[tuple]:
+        """The connection state machine (in place); returns the requests to send (each
+        re-sent every second until acknowledged)."""
         if now - vehicle.last_heartbeat > self.loss_timeout:
             if vehicle.phase not in (Phase.WAIT_HEARTBEAT, Phase.LINK_LOST):
                 vehicle.lost_from = vehicle.phase
                 self._enter(vehicle, Phase.LINK_LOST, now)
-            return
+            return []
         phase = vehicle.phase
         if phase in (Phase.WAIT_HEARTBEAT, Phase.LINK_LOST):
             # Recovery never re-arms by itself: back where it was only if still armed.
@@ -401,7 +407,7 @@ class MavlinkBridge(LeafSystem):
                     self._enter(vehicle, vehicle.lost_from, now)
                 elif vehicle.lost_from == Phase.LANDING:
                     self._enter(vehicle, Phase.LANDED, now)
-                return
+                return []
             self._enter(vehicle, Phase.SET_MODE, now)
         if vehicle.phase == Phase.SET_MODE and self.mode_ok(vehicle):
             self._enter(vehicle, Phase.ARM, now)
@@ -415,12 +421,14 @@ class MavlinkBridge(LeafSystem):
             self.prestream_time
         )
         request = None if streaming else self.request(vehicle)
+        requests = []
         if request is not None and now - vehicle.last_request >= 1.0:
-            self._command_long(*request)
+            requests.append(request)
             vehicle.last_request = now
         if vehicle.intervals and now - vehicle.last_interval_request >= 0.5:
-            self._command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, *vehicle.intervals[0])
+            requests.append((M.MAV_CMD_SET_MESSAGE_INTERVAL, *vehicle.intervals[0]))
             vehicle.last_interval_request = now
+        return requests
 
     def _command_long(self, command, *params):
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
@@ -443,14 +451,35 @@ class MavlinkBridge(LeafSystem):
                 "heartbeat", M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE
             )
 
-    def _send_setpoint(self, context):
+    def _setpoint_message(self, context) -> tuple | None:
+        """The (message name, *fields) this step streams, or None."""
         if (command := self._healthy_command(context)) is None:
-            return
+            return None
         vehicle = self.vehicle_state(context)
         if vehicle.phase == Phase.ACTIVE:
-            self.link.send(*self.setpoint(command, vehicle))
-        elif self.prestream_time > 0 and vehicle.phase in (Phase.SET_MODE, Phase.ARM):
-            self.link.send(*self.stop_setpoint(vehicle))
+            return self.setpoint(command, vehicle)
+        if self.prestream_time > 0 and vehicle.phase in (Phase.SET_MODE, Phase.ARM):
+            return self.stop_setpoint(vehicle)
+        return None
+
+    def _send_setpoint(self, context):
+        if (message := self._setpoint_message(context)) is not None:
+            self.link.send(*message)
+
+    def idle(self, context):
+        """What a paced loop calls while it waits for its next tick
+        (``Session.idle``): parse what arrives (:meth:`MavlinkLink.prefetch`), and
+        rehearse the step — the update on a scratch copy of the state, the setpoint
+        evaluated and encoded; nothing is sent and the state does not change — so
+        that the tick finds that code in cache. Inputs are evaluated at the time of
+        the last step, where their values are cached.
+
+        On this 2-core VM code left alone for 10 ms runs ~15x slower (a pack: 90 µs
+        instead of 5), and the bridge step measured 220 µs without the rehearsal."""
+        self.link.prefetch()
+        self._update(deepcopy(self.vehicle_state(context)), (), self.clock(), context)
+        if (message := self._setpoint_message(context)) is not None:
+            self.link.encode(*message)
 
     def stamp_ms(self) -> int:
         return int(self.clock() * 1e3) & 0xFFFFFFFF

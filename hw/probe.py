@@ -61,12 +61,14 @@ class LinkMonitor:
         status = dict(zip(LINK_STATUS_FIELDS, values, strict=True))
         recent = self.stamps[-round(1.0 / self.period) - 1 :]
         timing = jitter_stats(recent, self.period)
+        refused = self.bridge.link.send_errors
         return (
             f"{Phase(int(status['phase'])).name:14s} "
             f"link={'up' if status['connected'] else 'DOWN'} "
             f"armed={int(status['armed'])} hb_age={status['heartbeat_age_s']:.2f}s "
             f"loop={timing['loop_rate_hz']:.1f}Hz jitter_p99={timing['jitter_p99_ms']:.2f}ms "
             f"rejected={int(status['rejected_frames'])} denials={int(status['denials'])}"
+            + (f" SEND_ERRORS={refused}" if refused else "")
         )
 
     def statustext(self, severity: int, text: str):

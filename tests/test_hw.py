@@ -2,7 +2,10 @@
 seconds: the protocol's clocks are wall clocks)."""
 
 import collections
+import copy
 import itertools
+import select
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -111,6 +114,129 @@ def test_handshake_mode_arming_and_setpoint_tracking(rig):
     pose = r.bridge.GetOutputPort("pose").Eval(r.bridge.GetMyContextFromRoot(r.context))
     np.testing.assert_allclose(pose, r.board.state, atol=0.05)  # telemetry at 10 Hz
     assert r.board.state[0] > 0.05  # it drove forward
+    # The idle rehearsal (what a paced loop calls between ticks) sends and changes nothing.
+    bridge_context = r.bridge.GetMyContextFromRoot(r.context)
+    seq, before = r.bridge.link.mav.seq, copy.deepcopy(r.bridge.vehicle_state(bridge_context))
+    for _ in range(50):
+        r.bridge.idle(bridge_context)
+    after = r.bridge.vehicle_state(bridge_context)
+    assert r.bridge.link.mav.seq == seq
+    assert (after.phase, after.last_heartbeat, after.last_request) == (
+        before.phase,
+        before.last_heartbeat,
+        before.last_request,
+    )
+
+
+def test_frames_are_byte_identical_to_pymavlink_signed_or_not():
+    rng = np.random.default_rng(11)
+    link = MavlinkLink(f"udpout:127.0.0.1:{next(PORTS)}")
+    mav = link.mav
+
+    def draws():
+        f = lambda: float(np.float32(rng.normal(0.0, 10.0)))  # noqa: E731
+        u8 = lambda: int(rng.integers(0, 256))  # noqa: E731
+        yield "heartbeat", (u8(), u8(), u8(), int(rng.integers(0, 2**32)), u8())  # default 6th
+        yield (
+            "command_long",
+            (u8(), u8(), int(rng.integers(0, 2**16)), u8(), *[f() for _ in range(7)]),
+        )
+        yield (
+            "set_attitude_target",
+            (
+                int(rng.integers(0, 2**32)),
+                u8(),
+                u8(),
+                u8(),
+                [f() for _ in range(4)],
+                f(),
+                f(),
+                f(),
+                f(),
+            ),
+        )
+        yield (
+            "set_position_target_local_ned",
+            (int(rng.integers(0, 2**32)), u8(), u8(), 1, 3527, *[f() for _ in range(11)]),
+        )
+        yield (
+            "statustext",
+            (u8(), bytes(rng.integers(65, 91, int(rng.integers(1, 51))).astype(np.uint8))),
+        )
+        yield "command_ack", (0, 0)  # an all-zero payload: MAVLink 2 keeps one byte
+        yield (
+            "servo_output_raw",
+            (int(rng.integers(0, 2**32)), u8(), *[int(rng.integers(0, 2**16)) for _ in range(8)]),
+        )
+
+    compared = 0
+    for key in (None, bytes(rng.integers(0, 256, 32).astype(np.uint8))):
+        if key is not None:
+            link.connection.setup_signing(key, sign_outgoing=True)
+        for _ in range(20):
+            for name, fields in draws():
+                mav.seq = int(rng.integers(0, 256))
+                ours = link.encode(name, *fields)
+                theirs = getattr(mav, f"{name}_encode")(*fields).pack(mav)  # advances the stamp
+                assert ours == theirs, name
+                compared += 1
+    assert compared == 2 * 20 * 7
+    link.close()
+
+
+def test_send_hands_frames_over_in_order_and_close_sends_them_all(tmp_path):
+    port, key = next(PORTS), bytes(range(32))
+    peer = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+    peer.setup_signing(key, sign_outgoing=False)  # unsigned or replayed frames are dropped
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", signing_key=key, log=tmp_path / "out.tlog")
+    frames = [link.send("named_value_float", k, b"n", float(k)) for k in range(100)]
+    link.close()  # waits for the writer thread
+    received = []
+    while (message := peer.recv_msg()) is not None:
+        received.append(message)
+    assert [bytes(m.get_msgbuf()) for m in received] == frames  # all, in order, signed
+    assert [m.get_seq() for m in received] == [k % 256 for k in range(100)]
+    replay = mavutil.mavlink_connection(str(tmp_path / "out.tlog"))
+    logged, stamps = [], []
+    while (message := replay.recv_msg()) is not None:
+        logged.append(bytes(message.get_msgbuf()))
+        stamps.append(message._timestamp)
+    assert logged == frames and np.all(np.diff(stamps) >= 0)
+    peer.close()
+
+
+def test_a_refused_send_is_counted_and_never_raised():
+    from diagrams.commands import _free_udp_port
+
+    link = MavlinkLink(f"udpout:127.0.0.1:{_free_udp_port()}")  # nobody listens there
+    for _ in range(5):
+        link.send("heartbeat", 6, 8, 0, 0, 4)
+    link.close()
+    # The first datagram draws an ICMP port unreachable; the connected socket then
+    # refuses the next sends: counted (the status line shows them), the loop goes on.
+    assert 1 <= link.send_errors <= 4
+
+
+def test_poll_after_prefetch_returns_what_was_prefetched():
+    port = next(PORTS)
+    peer = MavlinkLink(f"udpin:127.0.0.1:{port}")
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+
+    def readable():  # wait (5 s at most) for a datagram in link's socket
+        return select.select([link.connection.port], [], [], 5.0)[0]
+
+    link.send("heartbeat", 6, 8, 0, 0, 4)  # the udpin side learns where to answer
+    while not peer.poll():
+        pass
+    peer.send("command_ack", 1, 0)
+    assert readable()
+    link.prefetch()
+    peer.send("command_ack", 2, 0)
+    assert readable()
+    assert [m.command for m in link.poll()] == [1]  # the tick does not read the socket
+    assert [m.command for m in link.poll()] == [2]  # the next poll does
+    peer.close()
+    link.close()
 
 
 def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
@@ -182,8 +308,14 @@ def test_signed_bridge_is_accepted_by_a_board_that_requires_signing(rig):
     assert r.log()[-1, 5] == 1.0  # signing reported on link_status
 
 
+class OdometryRover(RoverBridge):
+    """Also asks for ODOMETRY, which the board streams only on request."""
+
+    message_rates: ClassVar[dict[str, float]] = {**RoverBridge.message_rates, "ODOMETRY": 10.0}
+
+
 def test_tlog_replays_with_pymavlink(rig, tmp_path):
-    r = rig()
+    r = rig(bridge=OdometryRover)
     r.simulator.AdvanceTo(3.0)
     kinds = set()
     replay = mavutil.mavlink_connection(str(tmp_path / "session.tlog"))
@@ -195,6 +327,7 @@ def test_tlog_replays_with_pymavlink(rig, tmp_path):
         "COMMAND_ACK",
         "SET_POSITION_TARGET_LOCAL_NED",
         "LOCAL_POSITION_NED",
+        "ODOMETRY",  # requested with MAV_CMD_SET_MESSAGE_INTERVAL
     } <= kinds
 
 

@@ -42,7 +42,8 @@ class _Vehicle:
         monitor = LinkMonitor(None, self.stamps, TICK, session.progress_stream)
         self.system = builder.AddSystem(bridge(link, on_statustext=monitor.statustext))
         monitor.bridge = self.system
-        session.monitor, session.idle = monitor, link.prefetch
+        session.monitor = monitor
+        session.idle = lambda root: self.system.idle(self.system.GetMyContextFromRoot(root))
         builder.AddSystem(WallClockProbe(self.stamps, period=TICK))
         self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
 
