@@ -88,12 +88,13 @@ def _free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
-def _safe_stop(url: str, bridge, autopilot: str, signing_key=None):
+def _safe_stop(url: str, bridge, autopilot: str, signing_key=None, link=None):
     """The profile's safe stop (rover, motor: zero command then disarm; copter: land),
-    three times: UDP may drop one."""
+    three times (UDP may drop one), on the session's ``link`` when it has one (its .tlog
+    then records the stop) or a new one; the link is closed after."""
     from hw.link import MavlinkLink
 
-    link = MavlinkLink(url, signing_key=signing_key)
+    link = link or MavlinkLink(url, signing_key=signing_key)
     for _ in range(3):
         for message in bridge.safe_stop_messages(autopilot=autopilot):
             link.send(*message)
@@ -200,7 +201,7 @@ def hw_command(
     try:
         params, result = scenario.run(overrides, session=session)
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
-        _safe_stop(connect, BRIDGES[BOARDS[name]], autopilot, key)
+        _safe_stop(connect, BRIDGES[BOARDS[name]], autopilot, key, session.link)
         if board is not None:
             board.terminate()
             board.wait(timeout=10)

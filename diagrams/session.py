@@ -36,6 +36,7 @@ class Session:
     progress_stream: TextIO | None = None
     hardware: HardwareLink | None = None  # set by `modelfirst hw`: drive the real (or sim) board
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
+    link: object = None  # the MavlinkLink a hardware scenario opened (`modelfirst hw` closes it)
     idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
     _last: int = field(default=-1, repr=False)
 

@@ -371,7 +371,17 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
     assert report["simulated_board"] and m["corners_reached"] == 4 and m["link_losses"] == 0
     assert 95 < m["loop_rate_hz"] < 105
     arrays = np.load(out / "arrays.npz")
-    assert arrays["pose"].shape[1] == 3 and (out / "session.tlog").stat().st_size > 0
+    assert arrays["pose"].shape[1] == 3
+    # The tlog ends with the safe stop, sent on the session's link: zero velocity, disarm.
+    replay = mavutil.mavlink_connection(str(out / "session.tlog"))
+    sent = []
+    while (
+        message := replay.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])
+    ) is not None:
+        sent.append(message)
+    last = sent[-1]
+    assert last.get_type() == "COMMAND_LONG" and last.command == M.MAV_CMD_COMPONENT_ARM_DISARM
+    assert last.param1 == 0.0 and sent[-2].vx == 0.0  # disarm after a zero velocity
 
 
 def test_motor_identification_and_speed_loop_through_the_board(capsys):

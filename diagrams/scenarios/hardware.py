@@ -42,7 +42,7 @@ class _Vehicle:
         monitor = LinkMonitor(None, self.stamps, TICK, session.progress_stream)
         self.system = builder.AddSystem(bridge(link, on_statustext=monitor.statustext))
         monitor.bridge = self.system
-        session.monitor = monitor
+        session.monitor, session.link = monitor, link
         session.idle = lambda root: self.system.idle(self.system.GetMyContextFromRoot(root))
         builder.AddSystem(WallClockProbe(self.stamps, period=TICK))
         self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
