@@ -98,6 +98,7 @@ LINK_STATUS_FIELDS = (
     "phase",
     "denials",
     "temporary_rejections",
+    "messages_lost",
 )
 TELEMETRY_FIELDS = (
     "battery_voltage_v",
@@ -501,6 +502,7 @@ class MavlinkBridge(LeafSystem):
                 float(vehicle.phase),
                 float(vehicle.denials),
                 float(vehicle.rejections),
+                float(self.link.connection.mav_loss),  # sequence-number gaps (pymavlink)
             ]
         )
 

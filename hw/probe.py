@@ -67,8 +67,8 @@ class LinkMonitor:
             f"link={'up' if status['connected'] else 'DOWN'} "
             f"armed={int(status['armed'])} hb_age={status['heartbeat_age_s']:.2f}s "
             f"loop={timing['loop_rate_hz']:.1f}Hz jitter_p99={timing['jitter_p99_ms']:.2f}ms "
-            f"rejected={int(status['rejected_frames'])} denials={int(status['denials'])}"
-            + (f" SEND_ERRORS={refused}" if refused else "")
+            f"lost={int(status['messages_lost'])} rejected={int(status['rejected_frames'])} "
+            f"denials={int(status['denials'])}" + (f" SEND_ERRORS={refused}" if refused else "")
         )
 
     def statustext(self, severity: int, text: str):

@@ -140,6 +140,7 @@ class Board:
 
     def _send(self, name, *fields):
         if self.rng.random() < self.faults.drop_rate:
+            self.link.mav.seq = (self.link.mav.seq + 1) % 256  # lost on the air: seq spent
             return
         if self.faults.latency:
             time.sleep(self.faults.latency)  # the board's own processing delay (fault)

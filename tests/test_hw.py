@@ -281,6 +281,14 @@ def test_arming_denial_is_counted_and_retried(rig):
     assert any(text.startswith("PreArm:") for _, text in vehicle.statustext)  # surfaced
 
 
+def test_lost_messages_are_counted_from_sequence_gaps(rig):
+    r = rig(faults=Faults(drop_rate=0.3))
+    r.simulator.AdvanceTo(3.0)
+    lost = r.log()[-1, 10]
+    received = r.bridge.link.connection.mav_count
+    assert received > 50 and 0.15 < lost / (lost + received) < 0.45  # 0.3 dropped
+
+
 def test_garbage_bytes_never_crash_the_bridge(rig):
     r = rig(faults=Faults(garbage=0.3))
     r.simulator.AdvanceTo(3.5)
