@@ -12,6 +12,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 SPIN = 1e-3  # [s] of busy-waiting before each tick of a real-time run
+IDLE_GUARD = 2e-4  # [s] before a tick no idle() call starts (one takes up to ~100 µs)
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,8 @@ class Session:
         tick): each ``AdvanceTo(k·tick)`` starts when the wall clock reaches
         ``k·tick``, after a sleep that stops ``SPIN`` short of it and a spin for the
         rest, which calls :attr:`idle` with the root context over and over (a bridge
-        parses what arrives and rehearses its step there). Unlike Drake's own pacing,
+        parses what arrives and rehearses its step there) until ``IDLE_GUARD`` before
+        the tick, so that the tick does not wait for one. Unlike Drake's own pacing,
         which sleeps *after* a step's publish events, the publishes of ``k·tick`` then
         happen at that wall time, and a core that spun is awake and warm. With a
         :attr:`monitor`, a status line goes to the progress stream every second.
@@ -99,8 +101,8 @@ class Session:
                 target = origin + k * realtime
                 if (wait := target - time.perf_counter() - SPIN) > 0:
                     time.sleep(wait)
-                while time.perf_counter() < target:
-                    if self.idle is not None:
+                while (left := target - time.perf_counter()) > 0:
+                    if self.idle is not None and left > IDLE_GUARD:
                         self.idle(context)
                 simulator.AdvanceTo(k * realtime)
                 if k % per_second == 0:

@@ -30,11 +30,14 @@ it is healthy. Healthy means a finite command and, when the optional input
 ``controller_ok`` is connected, a value above 0.5 there: wire it to what knows
 that the command is fresh and sound (an MPC's status, an estimator's
 consistency check, the watchdog of a network-fed command). Otherwise the
+bridge brakes — the profile's :meth:`~MavlinkBridge.brake_setpoint` (zero
+velocity; nothing for attitude control) for :data:`BRAKE_TIME` — then the
 stream stops so the autopilot's own timeout (GUID_TIMEOUT, COM_OF_LOSS_T) takes
-over. Requests (mode, arming, take-off, landing, message intervals) go
-as COMMAND_LONG and are re-sent every second until COMMAND_ACK accepts:
-DENIED / FAILED answers are counted as denials, TEMPORARILY_REJECTED ones as
-rejections, and both are retried. After ``link_loss_heartbeats`` missed
+over; the reason is ``link_status``'s ``command_fault`` (:class:`CommandFault`).
+Requests (mode, arming, take-off, landing, message intervals) go as COMMAND_LONG
+and are re-sent every second until COMMAND_ACK accepts: DENIED / FAILED answers
+are counted as denials, TEMPORARILY_REJECTED ones as rejections, and both are
+retried. After ``link_loss_heartbeats`` missed
 heartbeats the link is lost: failsafe is raised and setpoints stop; when
 heartbeats return the link recovers, but the bridge never re-arms by itself.
 If the autopilot leaves the guided mode on its own (its failsafe, the pilot),
@@ -87,6 +90,17 @@ class Phase(enum.IntEnum):
     OVERRIDDEN = 8  # the autopilot left the guided mode by itself
 
 
+class CommandFault(enum.IntEnum):
+    """Why a command is not followed (``link_status``'s ``command_fault``)."""
+
+    NONE = 0
+    NOT_FINITE = 1  # NaN or infinite in the command
+    NOT_OK = 2  # ``controller_ok`` at or below 0.5: stale or unsound, says its source
+
+
+BRAKE_TIME = 0.3  # [s] of the profile's brake setpoint when a command fault begins
+
+
 LINK_STATUS_FIELDS = (
     "connected",
     "armed",
@@ -99,6 +113,7 @@ LINK_STATUS_FIELDS = (
     "denials",
     "temporary_rejections",
     "messages_lost",
+    "command_fault",  # CommandFault: why the controller is not being followed
 )
 TELEMETRY_FIELDS = (
     "battery_voltage_v",
@@ -211,6 +226,8 @@ class VehicleState:
     denials: int = 0
     rejections: int = 0
     statustext: tuple = ()  # (severity, text), the last STATUSTEXT_KEPT
+    command_fault: CommandFault = CommandFault.NONE
+    fault_since: float = np.inf  # wall clock when the current command fault began
 
     def __deepcopy__(self, memo):
         # Drake clones abstract state (a Python deepcopy) for every unrestricted update;
@@ -259,7 +276,7 @@ class MavlinkBridge(LeafSystem):
         self.on_statustext = on_statustext
         self.loss_timeout = float(link_loss_heartbeats)  # heartbeats are 1 Hz
         self.target = (target_system, target_component)
-        self._command = self.DeclareVectorInputPort(self.input_name, self.input_size)
+        self._command_input = self.DeclareVectorInputPort(self.input_name, self.input_size)
         self._controller_ok = self.DeclareVectorInputPort("controller_ok", 1)
         self.declare_profile_inputs()
         self._vehicle = self.DeclareAbstractState(AbstractValue.Make(VehicleState()))
@@ -382,6 +399,12 @@ class MavlinkBridge(LeafSystem):
             else:
                 decode_telemetry(message, vehicle.telemetry)
         vehicle.ever_armed = vehicle.ever_armed or vehicle.armed
+        fault = self._command(context)[0]
+        if not fault:
+            vehicle.fault_since = np.inf
+        elif not vehicle.command_fault:
+            vehicle.fault_since = now
+        vehicle.command_fault = fault
         return self._advance(vehicle, now, context)
 
     def mode_ok(self, vehicle) -> bool:
@@ -437,26 +460,37 @@ class MavlinkBridge(LeafSystem):
 
     # --- send (publish) -------------------------------------------------------------
 
-    def _healthy_command(self, context):
-        """The command, or None when the controller is unhealthy: a non-finite command,
+    def _command(self, context) -> tuple[CommandFault, np.ndarray | None]:
+        """(fault, the command or None when there is a fault): a non-finite command,
         or ``controller_ok`` (when connected) at or below 0.5."""
         ok = self._controller_ok
         if ok.HasValue(context) and not ok.Eval(context)[0] > 0.5:
-            return None
-        command = self._command.Eval(context)
-        return command if all(math.isfinite(c) for c in command) else None
+            return CommandFault.NOT_OK, None
+        command = self._command_input.Eval(context)
+        if all(math.isfinite(c) for c in command):
+            return CommandFault.NONE, command
+        return CommandFault.NOT_FINITE, None
 
     def _send_heartbeat(self, context):
-        if self._healthy_command(context) is not None:
+        if self._command(context)[1] is not None:
             self.link.send(
                 "heartbeat", M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE
             )
 
+    def brake_setpoint(self, vehicle: VehicleState) -> tuple | None:
+        """What is streamed for :data:`BRAKE_TIME` when a command fault begins in ACTIVE
+        (default: the zero-input setpoint, zero velocity), then nothing; None: nothing."""
+        return self.stop_setpoint(vehicle)
+
     def _setpoint_message(self, context) -> tuple | None:
         """The (message name, *fields) this step streams, or None."""
-        if (command := self._healthy_command(context)) is None:
-            return None
+        fault, command = self._command(context)
         vehicle = self.vehicle_state(context)
+        if fault:  # brake at once, then let the autopilot's timeout take over
+            braking = self.clock() - vehicle.fault_since < BRAKE_TIME
+            return (
+                self.brake_setpoint(vehicle) if braking and vehicle.phase == Phase.ACTIVE else None
+            )
         if vehicle.phase == Phase.ACTIVE:
             return self.setpoint(command, vehicle)
         if self.prestream_time > 0 and vehicle.phase in (Phase.SET_MODE, Phase.ARM):
@@ -503,6 +537,7 @@ class MavlinkBridge(LeafSystem):
                 float(vehicle.denials),
                 float(vehicle.rejections),
                 float(self.link.connection.mav_loss),  # sequence-number gaps (pymavlink)
+                float(vehicle.command_fault),
             ]
         )
 
@@ -612,6 +647,11 @@ class CopterBridge(MavlinkBridge):
             -yaw_rate,
             level,
         )
+
+    def brake_setpoint(self, vehicle):
+        """Zero velocity; under attitude control nothing (zero thrust would drop it):
+        PX4 leaves OFFBOARD after COM_OF_LOSS_T, ArduPilot levels after its timeout."""
+        return super().brake_setpoint(vehicle) if self.control == "velocity" else None
 
     def after_arming(self):
         return Phase.ACTIVE if self.autopilot == PX4 else Phase.TAKEOFF

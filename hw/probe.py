@@ -7,7 +7,7 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from hw.bridge import LINK_STATUS_FIELDS, Phase
+from hw.bridge import LINK_STATUS_FIELDS, CommandFault, Phase
 from systems._util import check_positive
 
 
@@ -62,13 +62,16 @@ class LinkMonitor:
         recent = self.stamps[-round(1.0 / self.period) - 1 :]
         timing = jitter_stats(recent, self.period)
         refused = self.bridge.link.send_errors
+        fault = CommandFault(int(status["command_fault"]))
         return (
             f"{Phase(int(status['phase'])).name:14s} "
             f"link={'up' if status['connected'] else 'DOWN'} "
             f"armed={int(status['armed'])} hb_age={status['heartbeat_age_s']:.2f}s "
             f"loop={timing['loop_rate_hz']:.1f}Hz jitter_p99={timing['jitter_p99_ms']:.2f}ms "
             f"lost={int(status['messages_lost'])} rejected={int(status['rejected_frames'])} "
-            f"denials={int(status['denials'])}" + (f" SEND_ERRORS={refused}" if refused else "")
+            f"denials={int(status['denials'])}"
+            + (f" COMMAND={fault.name}" if fault else "")
+            + (f" SEND_ERRORS={refused}" if refused else "")
         )
 
     def statustext(self, severity: int, text: str):

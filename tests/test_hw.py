@@ -14,7 +14,14 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 from pymavlink import mavutil
 
-from hw.bridge import TELEMETRY_FIELDS, CopterBridge, Phase, RoverBridge, decode_telemetry
+from hw.bridge import (
+    TELEMETRY_FIELDS,
+    CommandFault,
+    CopterBridge,
+    Phase,
+    RoverBridge,
+    decode_telemetry,
+)
 from hw.link import MavlinkLink, load_signing_key
 from hw.protocol import (
     COPTER_GUIDED,
@@ -257,15 +264,20 @@ def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
 def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
+    assert r.board.command_value[0] == pytest.approx(0.3)
     r.command.value = np.array([np.nan, 0.0])
-    r.simulator.AdvanceTo(3.2)  # let a setpoint already in flight land
+    r.simulator.AdvanceTo(3.5)  # the brake (BRAKE_TIME = 0.3 s), and a setpoint in flight
+    # Zero velocity at once (not the last command for GUID_TIMEOUT), the reason reported.
+    assert np.all(r.board.command_value == 0.0)
+    assert r.log()[-1, 11] == CommandFault.NOT_FINITE
     sent = r.board.setpoints
     r.simulator.AdvanceTo(4.5)
-    assert r.board.setpoints == sent  # nothing streamed while the command is not finite
+    assert r.board.setpoints == sent  # then nothing streamed while the command is not finite
     r.command.value = np.array([0.3, 0.2])
     r.ok.value = np.array([0.0])  # finite, but its source says it is stale
     r.simulator.AdvanceTo(9.5)
     assert r.board.setpoints == sent
+    assert r.log()[-1, 11] == CommandFault.NOT_OK
     # No heartbeat either since t = 3 s: the board's GCS failsafe (5 s) put it in HOLD,
     # and the bridge does not take control back.
     assert r.board.mode == ROVER_HOLD and phase(r.log) == Phase.OVERRIDDEN
@@ -374,9 +386,13 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
         )
         == 0
     )
-    report = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
     m = report["metrics"]
     assert report["simulated_board"] and m["corners_reached"] == 4 and m["link_losses"] == 0
+    status = [line for line in captured.err.splitlines() if " ACTIVE " in line]
+    assert len(status) >= 5 and all("link=up armed=1" in line for line in status)
+    assert "COMMAND=" not in captured.err and "SEND_ERRORS" not in captured.err
     assert 95 < m["loop_rate_hz"] < 105
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[1] == 3
