@@ -99,6 +99,7 @@ class CommandFault(enum.IntEnum):
 
 
 BRAKE_TIME = 0.3  # [s] of the profile's brake setpoint when a command fault begins
+INTERVAL_TRIES = 3  # MAV_CMD_SET_MESSAGE_INTERVAL requests sent before one is given up
 
 
 LINK_STATUS_FIELDS = (
@@ -114,6 +115,7 @@ LINK_STATUS_FIELDS = (
     "temporary_rejections",
     "messages_lost",
     "command_fault",  # CommandFault: why the controller is not being followed
+    "request_timeouts",  # requests re-sent because no COMMAND_ACK came
 )
 TELEMETRY_FIELDS = (
     "battery_voltage_v",
@@ -223,6 +225,9 @@ class VehicleState:
     accepted: frozenset = frozenset()  # commands acknowledged in the current phase
     intervals: tuple = ()  # (message id, interval [µs]) still to be acknowledged
     last_interval_request: float = -np.inf
+    interval_tries: int = 0  # requests sent for intervals[0]
+    answered: frozenset = frozenset()  # commands with an ACK since they were last sent
+    timeouts: int = 0  # requests re-sent because no ACK came
     denials: int = 0
     rejections: int = 0
     statustext: tuple = ()  # (severity, text), the last STATUSTEXT_KEPT
@@ -349,10 +354,10 @@ class MavlinkBridge(LeafSystem):
 
     def _ack(self, vehicle: VehicleState, message):
         result, command = message.result, message.command
+        vehicle.answered = vehicle.answered | {command}
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             if result != M.MAV_RESULT_TEMPORARILY_REJECTED and vehicle.intervals:
-                vehicle.intervals = vehicle.intervals[1:]  # accepted or unsupported: next one
-                vehicle.last_interval_request = -np.inf
+                self._next_interval(vehicle)  # accepted or unsupported
             return
         if result == M.MAV_RESULT_ACCEPTED:
             vehicle.accepted = vehicle.accepted | {command}
@@ -447,12 +452,30 @@ class MavlinkBridge(LeafSystem):
         request = None if streaming else self.request(vehicle)
         requests = []
         if request is not None and now - vehicle.last_request >= 1.0:
+            self._count_timeout(vehicle, request[0], np.isfinite(vehicle.last_request))
             requests.append(request)
             vehicle.last_request = now
         if vehicle.intervals and now - vehicle.last_interval_request >= 0.5:
-            requests.append((M.MAV_CMD_SET_MESSAGE_INTERVAL, *vehicle.intervals[0]))
-            vehicle.last_interval_request = now
+            if vehicle.interval_tries >= INTERVAL_TRIES:  # never answered: give it up
+                self._next_interval(vehicle)
+        if vehicle.intervals and now - vehicle.last_interval_request >= 0.5:
+            interval = M.MAV_CMD_SET_MESSAGE_INTERVAL
+            self._count_timeout(vehicle, interval, vehicle.interval_tries > 0)
+            requests.append((interval, *vehicle.intervals[0]))
+            vehicle.last_interval_request, vehicle.interval_tries = now, vehicle.interval_tries + 1
         return requests
+
+    @staticmethod
+    def _count_timeout(vehicle: VehicleState, command: int, resent: bool):
+        """Before a request goes out: a re-send with no ACK since the last one is a timeout."""
+        if resent and command not in vehicle.answered:
+            vehicle.timeouts += 1
+        vehicle.answered = vehicle.answered - {command}
+
+    @staticmethod
+    def _next_interval(vehicle: VehicleState):
+        vehicle.intervals = vehicle.intervals[1:]
+        vehicle.last_interval_request, vehicle.interval_tries = -np.inf, 0
 
     def _command_long(self, command, *params):
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
@@ -538,6 +561,7 @@ class MavlinkBridge(LeafSystem):
                 float(vehicle.rejections),
                 float(self.link.connection.mav_loss),  # sequence-number gaps (pymavlink)
                 float(vehicle.command_fault),
+                float(vehicle.timeouts),
             ]
         )
 

@@ -69,7 +69,7 @@ class LinkMonitor:
             f"armed={int(status['armed'])} hb_age={status['heartbeat_age_s']:.2f}s "
             f"loop={timing['loop_rate_hz']:.1f}Hz jitter_p99={timing['jitter_p99_ms']:.2f}ms "
             f"lost={int(status['messages_lost'])} rejected={int(status['rejected_frames'])} "
-            f"denials={int(status['denials'])}"
+            f"denials={int(status['denials'])} timeouts={int(status['request_timeouts'])}"
             + (f" COMMAND={fault.name}" if fault else "")
             + (f" SEND_ERRORS={refused}" if refused else "")
         )

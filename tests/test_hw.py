@@ -15,6 +15,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from pymavlink import mavutil
 
 from hw.bridge import (
+    INTERVAL_TRIES,
     TELEMETRY_FIELDS,
     CommandFault,
     CopterBridge,
@@ -299,6 +300,20 @@ def test_lost_messages_are_counted_from_sequence_gaps(rig):
     lost = r.log()[-1, 10]
     received = r.bridge.link.connection.mav_count
     assert received > 50 and 0.15 < lost / (lost + received) < 0.45  # 0.3 dropped
+
+
+def test_lost_acks_are_timeouts_and_the_heartbeat_still_confirms(rig):
+    r = rig()
+    send = r.board._send
+    r.board._send = lambda name, *fields: None if name == "command_ack" else send(name, *fields)
+    r.simulator.AdvanceTo(6.0)
+    # Mode and arming are seen in the heartbeat; each of the 3 message intervals is sent
+    # INTERVAL_TRIES times (0.5 s apart), its re-sends counted, then given up.
+    assert phase(r.log) == Phase.ACTIVE and r.board.armed
+    vehicle = r.bridge.vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
+    assert vehicle.intervals == ()
+    assert vehicle.timeouts >= 3 * (INTERVAL_TRIES - 1) and r.log()[-1, 12] == vehicle.timeouts
+    assert vehicle.denials == vehicle.rejections == 0
 
 
 def test_garbage_bytes_never_crash_the_bridge(rig):
