@@ -136,6 +136,41 @@ def test_handshake_mode_arming_and_setpoint_tracking(rig):
     )
 
 
+def test_idle_rehearsal_evaluates_the_upstream_no_more_often():
+    """The rehearsal reads the command input between ticks: an expensive controller
+    upstream must not run more often, nor at other times, than without it."""
+
+    class Recording(LeafSystem):
+        def __init__(self, times):
+            super().__init__()
+            self.DeclareVectorOutputPort("command", 2, self.calc)
+            self.times = times
+
+        def calc(self, context, out):
+            self.times.append(context.get_time())
+            out.SetFromVector([0.1, 0.2])
+
+    runs = []
+    for rehearse in (False, True):
+        times = []
+        builder = DiagramBuilder()
+        link = MavlinkLink(f"udpout:127.0.0.1:{next(PORTS)}")
+        bridge = builder.AddSystem(RoverBridge(link))
+        source = builder.AddSystem(Recording(times))
+        builder.Connect(source.get_output_port(), bridge.GetInputPort("command"))
+        diagram = builder.Build()
+        context = diagram.CreateDefaultContext()
+        simulator = Simulator(diagram, context)
+        bridge_context = bridge.GetMyContextFromRoot(context)
+        for k in range(1, 51):
+            simulator.AdvanceTo(0.01 * k)
+            for _ in range(20 if rehearse else 0):
+                bridge.idle(bridge_context)
+        link.close()
+        runs.append(times)
+    assert len(runs[0]) >= 50 and runs[1] == runs[0]
+
+
 def test_frames_are_byte_identical_to_pymavlink_signed_or_not():
     rng = np.random.default_rng(11)
     link = MavlinkLink(f"udpout:127.0.0.1:{next(PORTS)}")
