@@ -540,6 +540,7 @@ def bench_hw(session: Session) -> dict:
     costs = step_costs(slice(300, paced))  # after the handshake (3 s at 100 Hz)
     hot = step_costs(slice(paced, None))
     jitter = jitter_stats(stamps[300:paced_stamps], 0.01)
+    bare_jitter = jitter_stats(bare_stamps, 0.01)
     to_wire = (np.array(written[:paced_setpoints]) - np.array(queued[:paced_setpoints])) * 1e6
     return {
         "benchmark": "hw",
@@ -552,8 +553,8 @@ def bench_hw(session: Session) -> dict:
                 "setpoint_to_wire_median_us": float(np.median(to_wire)),
                 "setpoint_to_wire_p99_us": float(np.percentile(to_wire, 99)),
                 **jitter,
-                "bare_pacer_jitter_median_ms": jitter_stats(bare_stamps, 0.01)["jitter_median_ms"],
-                "bare_pacer_jitter_p99_ms": jitter_stats(bare_stamps, 0.01)["jitter_p99_ms"],
+                "bare_pacer_jitter_median_ms": bare_jitter["jitter_median_ms"],
+                "bare_pacer_jitter_p99_ms": bare_jitter["jitter_p99_ms"],
                 "baseline": "pymavlink round trip on loopback (heartbeat → ack), 1 kHz",
                 "round_trip_median_us": float(np.median(trips) * 1e6),
                 "round_trip_p99_us": float(np.percentile(trips, 99) * 1e6),

@@ -37,8 +37,8 @@ over; the reason is ``link_status``'s ``command_fault`` (:class:`CommandFault`).
 Requests (mode, arming, take-off, landing, message intervals) go as COMMAND_LONG
 and are re-sent every second until COMMAND_ACK accepts: DENIED / FAILED answers
 are counted as denials, TEMPORARILY_REJECTED ones as rejections, and both are
-retried. After ``link_loss_heartbeats`` missed
-heartbeats the link is lost: failsafe is raised and setpoints stop; when
+retried; a re-send with no answer is a timeout. After ``link_loss_heartbeats``
+missed heartbeats the link is lost: failsafe is raised and setpoints stop; when
 heartbeats return the link recovers, but the bridge never re-arms by itself.
 If the autopilot leaves the guided mode on its own (its failsafe, the pilot),
 the phase becomes OVERRIDDEN and the bridge does not take control back.
@@ -456,7 +456,7 @@ class MavlinkBridge(LeafSystem):
             requests.append(request)
             vehicle.last_request = now
         if vehicle.intervals and now - vehicle.last_interval_request >= 0.5:
-            if vehicle.interval_tries >= INTERVAL_TRIES:  # never answered: give it up
+            if vehicle.interval_tries >= INTERVAL_TRIES:  # never answered: the next one
                 self._next_interval(vehicle)
         if vehicle.intervals and now - vehicle.last_interval_request >= 0.5:
             interval = M.MAV_CMD_SET_MESSAGE_INTERVAL

@@ -207,7 +207,7 @@ class MavlinkLink:
         while (frame := self._outbox.get()) is not None:
             try:
                 self._write(frame)
-            except OSError:
+            except Exception:  # whatever the transport raises, the writer goes on
                 self.send_errors += 1
             if self.log is not None:
                 self.log.write(frame)
