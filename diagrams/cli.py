@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
 
 from analysis.report import to_jsonable
@@ -145,6 +147,23 @@ def _parser():
     return parser
 
 
+@contextlib.contextmanager
+def _signals_interrupt():
+    """SIGINT and SIGTERM (``kill``, a service manager's stop) end a hardware session as
+    Ctrl-C does — safe stop sent, logs and report kept — even where SIGINT is ignored
+    (a job started in the background by a script). The handlers are restored after."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -168,15 +187,16 @@ def main(argv=None) -> int:
         if args.command == "simboard":
             return _simboard(args)
         if args.command == "hw":
-            payload, _ = hw_command(
-                args.name,
-                args.set,
-                connect=args.connect,
-                duration=args.duration,
-                out=args.out,
-                signing_key_file=args.signing_key,
-                faults=args.board_fault,
-            )
+            with _signals_interrupt():
+                payload, _ = hw_command(
+                    args.name,
+                    args.set,
+                    connect=args.connect,
+                    duration=args.duration,
+                    out=args.out,
+                    signing_key_file=args.signing_key,
+                    faults=args.board_fault,
+                )
             printer = _print_run
         elif args.command in ("run", "plan"):
             kind = "plan" if args.command == "plan" else None
@@ -193,6 +213,9 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"modelfirst: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # outside a paced run (start-up, a report being written)
+        print("modelfirst: interrupted", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(payload))
     else:
@@ -201,7 +224,7 @@ def main(argv=None) -> int:
             print(f"report: {payload['report']}")
     if args.command in ("run", "plan") and args.meshcat and sys.stdin.isatty():
         input("Meshcat is serving; press Enter to exit. ")
-    return 0
+    return 130 if payload.get("interrupted_at_s") is not None else 0  # 128 + SIGINT
 
 
 if __name__ == "__main__":

@@ -159,6 +159,9 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
         tail = board_log.read().decode(errors="replace")[-2000:].strip()
         message = f"{error}; the board process said:\n{tail}"
         raise (ValueError(message) if exited else RuntimeError(message)) from None
+    except BaseException:  # Ctrl-C or SIGTERM while it starts: do not leave it running
+        board.kill()
+        raise
     return board, connect
 
 
@@ -212,6 +215,7 @@ def hw_command(
         "metrics": result.metrics,
         "connection": connect,
         "simulated_board": board is not None,
+        "interrupted_at_s": session.interrupted_at,  # Ctrl-C: what ran is reported
     }
     _save_arrays(out, result.arrays)
     return _finish(payload, out, result.figures)

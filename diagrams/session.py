@@ -39,6 +39,7 @@ class Session:
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
     link: object = None  # the MavlinkLink a hardware scenario opened (`modelfirst hw` closes it)
     idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
+    interrupted_at: float | None = None  # [s] simulated time a real-time run was stopped (Ctrl-C)
     _last: int = field(default=-1, repr=False)
 
     def progress(self, fraction: float, label: str = "") -> None:
@@ -85,6 +86,8 @@ class Session:
         which sleeps *after* a step's publish events, the publishes of ``k·tick`` then
         happen at that wall time, and a core that spun is awake and warm. With a
         :attr:`monitor`, a status line goes to the progress stream every second.
+        Ctrl-C ends a real-time run early but normally: the loggers keep what they
+        have, :attr:`interrupted_at` says when, and the caller reports as usual.
         """
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
@@ -94,21 +97,29 @@ class Session:
                 simulator.AdvanceTo(t_final * k / steps)
                 self.progress(k / steps, label)
         else:
-            ticks = round(t_final / realtime)
-            per_second = max(1, round(1.0 / realtime))
-            origin = time.perf_counter() - context.get_time()
-            for k in range(1, ticks + 1):
-                target = origin + k * realtime
-                if (wait := target - time.perf_counter() - SPIN) > 0:
-                    time.sleep(wait)
-                while (left := target - time.perf_counter()) > 0:
-                    if self.idle is not None and left > IDLE_GUARD:
-                        self.idle(context)
-                simulator.AdvanceTo(k * realtime)
-                if k % per_second == 0:
-                    self._status(context, k / ticks, label)
+            try:
+                self._paced(simulator, context, t_final, realtime, label)
+            except KeyboardInterrupt:
+                self.interrupted_at = context.get_time()
+                if self.progress_stream is not None:
+                    print(f"interrupted at t={self.interrupted_at:.2f}s", file=self.progress_stream)
         diagram.ForcedPublish(context)
         return simulator
+
+    def _paced(self, simulator, context, t_final, tick, label):
+        ticks = round(t_final / tick)
+        per_second = max(1, round(1.0 / tick))
+        origin = time.perf_counter() - context.get_time()
+        for k in range(1, ticks + 1):
+            target = origin + k * tick
+            if (wait := target - time.perf_counter() - SPIN) > 0:
+                time.sleep(wait)
+            while (left := target - time.perf_counter()) > 0:
+                if self.idle is not None and left > IDLE_GUARD:
+                    self.idle(context)
+            simulator.AdvanceTo(k * tick)
+            if k % per_second == 0:
+                self._status(context, k / ticks, label)
 
     def _status(self, context, fraction, label):
         if self.monitor is None or self.progress_stream is None:

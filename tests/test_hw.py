@@ -458,6 +458,38 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
     assert last.param1 == 0.0 and sent[-2].vx == 0.0  # disarm after a zero velocity
 
 
+def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "session"
+    command = [sys.executable, "-m", "diagrams.cli", "hw", "rover-square", "--json"]
+    process = subprocess.Popen(
+        [*command, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    for line in process.stderr:  # the status lines, one a second
+        if " ACTIVE " in line:
+            break
+    process.send_signal(signal.SIGINT)  # Ctrl-C (SIGTERM does the same)
+    stdout, _ = process.communicate(timeout=60)
+    assert process.returncode == 130
+    report = json.loads(stdout)
+    assert 1.0 < report["interrupted_at_s"] < 16.0  # before the scenario's end
+    arrays = np.load(out / "arrays.npz")
+    assert arrays["pose"].shape[0] > 100 and arrays["link_status"].shape[1] == 13
+    assert (out / "report.html").stat().st_size > 0
+    replay = mavutil.mavlink_connection(str(out / "session.tlog"))
+    sent = []
+    while (
+        message := replay.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])
+    ) is not None:
+        sent.append(message)
+    assert sent[-1].command == M.MAV_CMD_COMPONENT_ARM_DISARM and sent[-1].param1 == 0.0
+    assert sent[-2].vx == 0.0
+
+
 def test_motor_identification_and_speed_loop_through_the_board(capsys):
     import json
 

@@ -9,8 +9,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from analysis.fit import fit_first_order_plus_delay
-from analysis.response import step_metrics
+from analysis.fit import FirstOrderPlusDelay, fit_first_order_plus_delay
+from analysis.response import StepMetrics, step_metrics
 from diagrams.registry import ScenarioResult, register
 from hw.bridge import CopterBridge, MotorBridge, RoverBridge
 from hw.link import MavlinkLink
@@ -123,6 +123,17 @@ def rover_square(p, session):
     return ScenarioResult(metrics, figures, arrays=arrays)
 
 
+def _analysed(session, analysis, fallback):
+    """``analysis()``, or ``fallback`` (NaNs) when a session stopped by Ctrl-C left it too
+    little data; without an interruption its errors stand."""
+    try:
+        return analysis()
+    except ValueError:
+        if session.interrupted_at is None:
+            raise
+        return fallback
+
+
 def _motor_step(p, session, level, controller=None):
     """A step of ``level`` at ``p.step_time``: straight to the motor (board), or as the
     reference of ``controller``. Returns (t, ω, the session's report function)."""
@@ -167,7 +178,11 @@ def _motor_step(p, session, level, controller=None):
 )
 def motor_identify(p, session):
     t, omega, report = _motor_step(p, session, p.voltage)
-    model = fit_first_order_plus_delay(t, omega, step_size=p.voltage, step_time=p.step_time)
+    model = _analysed(
+        session,
+        lambda: fit_first_order_plus_delay(t, omega, step_size=p.voltage, step_time=p.step_time),
+        FirstOrderPlusDelay(np.nan, np.nan, np.nan),
+    )
     metrics = {"gain": model.gain, "time_constant_s": model.time_constant, "delay_s": model.delay}
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(t, omega, label="measured ω")
@@ -213,7 +228,11 @@ def motor_speed_control(p, session):
     pid = DiscretePid(PidConfig(kp=kp, ki=ki, u_min=-12.0, u_max=12.0), period=0.01)
     t, omega, report = _motor_step(p, session, p.reference, controller=pid)
     after = t >= p.step_time
-    response = step_metrics(t[after] - p.step_time, omega[after], p.reference)
+    response = _analysed(
+        session,
+        lambda: step_metrics(t[after] - p.step_time, omega[after], p.reference),
+        StepMetrics(*[np.nan] * 7),
+    )
     metrics = {
         "kp": kp,
         "ki": ki,
