@@ -446,8 +446,12 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
     assert 95 < m["loop_rate_hz"] < 105
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[1] == 3
-    # The tlog ends with the safe stop, sent on the session's link: zero velocity, disarm.
-    replay = mavutil.mavlink_connection(str(out / "session.tlog"))
+    assert_tlog_ends_with_the_rover_safe_stop(out / "session.tlog")
+
+
+def assert_tlog_ends_with_the_rover_safe_stop(tlog):
+    """Sent on the session's own link, so logged: a zero velocity, then a disarm."""
+    replay = mavutil.mavlink_connection(str(tlog))
     sent = []
     while (
         message := replay.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])
@@ -455,7 +459,7 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
         sent.append(message)
     last = sent[-1]
     assert last.get_type() == "COMMAND_LONG" and last.command == M.MAV_CMD_COMPONENT_ARM_DISARM
-    assert last.param1 == 0.0 and sent[-2].vx == 0.0  # disarm after a zero velocity
+    assert last.param1 == 0.0 and sent[-2].vx == 0.0
 
 
 def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path):
@@ -480,14 +484,7 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[0] > 100 and arrays["link_status"].shape[1] == 13
     assert (out / "report.html").stat().st_size > 0
-    replay = mavutil.mavlink_connection(str(out / "session.tlog"))
-    sent = []
-    while (
-        message := replay.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])
-    ) is not None:
-        sent.append(message)
-    assert sent[-1].command == M.MAV_CMD_COMPONENT_ARM_DISARM and sent[-1].param1 == 0.0
-    assert sent[-2].vx == 0.0
+    assert_tlog_ends_with_the_rover_safe_stop(out / "session.tlog")
 
 
 def test_motor_identification_and_speed_loop_through_the_board(capsys):
