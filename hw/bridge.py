@@ -94,11 +94,12 @@ class CommandFault(enum.IntEnum):
     """Why a command is not followed (``link_status``'s ``command_fault``)."""
 
     NONE = 0
-    NOT_FINITE = 1  # NaN or infinite in the command
+    NOT_FINITE = 1  # NaN, infinite or beyond float32 (what MAVLink carries) in the command
     NOT_OK = 2  # ``controller_ok`` at or below 0.5: stale or unsound, says its source
 
 
 BRAKE_TIME = 0.3  # [s] of the profile's brake setpoint when a command fault begins
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # a larger command cannot be packed
 INTERVAL_TRIES = 3  # MAV_CMD_SET_MESSAGE_INTERVAL requests sent before one is given up
 
 
@@ -490,7 +491,7 @@ class MavlinkBridge(LeafSystem):
         if ok.HasValue(context) and not ok.Eval(context)[0] > 0.5:
             return CommandFault.NOT_OK, None
         command = self._command_input.Eval(context)
-        if all(math.isfinite(c) for c in command):
+        if all(math.isfinite(c) and abs(c) <= FLOAT32_MAX for c in command):
             return CommandFault.NONE, command
         return CommandFault.NOT_FINITE, None
 

@@ -320,6 +320,15 @@ def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     assert "GCS failsafe: no heartbeat from the GCS" in r.board.statustexts
 
 
+def test_a_command_beyond_float32_is_a_fault_not_a_crash(rig):
+    r = rig()
+    r.simulator.AdvanceTo(3.0)
+    assert phase(r.log) == Phase.ACTIVE
+    r.command.value = np.array([1e39, 0.0])  # finite, but no MAVLink float holds it
+    r.simulator.AdvanceTo(3.5)  # would raise OverflowError when packed
+    assert r.log()[-1, 11] == CommandFault.NOT_FINITE and np.all(r.board.command_value == 0.0)
+
+
 def test_arming_denial_is_counted_and_retried(rig):
     r = rig(faults=Faults(deny_arming=True))
     r.simulator.AdvanceTo(3.5)
