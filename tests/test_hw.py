@@ -260,6 +260,37 @@ def test_a_refused_send_is_counted_and_never_raised():
     assert 1 <= link.send_errors <= 4
 
 
+def test_fuzzed_datagrams_never_raise_and_the_parser_recovers():
+    import socket
+
+    rng = np.random.default_rng(5)
+    port = next(PORTS)
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}")
+    sender = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for k in range(2000):
+        garbage = bytearray(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
+        if k % 2:  # a MAVLink 2 start byte and a plausible length: deeper into the parser
+            garbage[0], garbage[1:2] = 0xFD, bytes([int(rng.integers(0, 256))])
+        raw.sendto(bytes(garbage), ("127.0.0.1", port))
+        if k % 100 == 99:
+            assert select.select([link.connection.port], [], [], 5.0)[0]
+            link.poll()  # must not raise
+    # The parser may be holding a garbage frame (up to 280 bytes): the heartbeats that
+    # complete it are lost with it, the next ones come through.
+    for _ in range(30):
+        sender.send("heartbeat", 6, 8, 0, 0, 4)
+        assert select.select([link.connection.port], [], [], 5.0)[0]
+        if any(m.get_type() == "HEARTBEAT" for m in link.poll()):
+            break
+    else:
+        raise AssertionError("no heartbeat parsed after the garbage")
+    assert link.rejected > 0
+    raw.close()
+    sender.close()
+    link.close()
+
+
 def test_poll_after_prefetch_returns_what_was_prefetched():
     port = next(PORTS)
     peer = MavlinkLink(f"udpin:127.0.0.1:{port}")
