@@ -43,9 +43,10 @@ def _print_analysis(payload):
 def _print_bench(payload):
     for row in payload["rows"]:
         print(row["case"])
+        width = max(len(key) for key in row)
         for key, value in row.items():
             if key != "case":
-                print(f"  {key:24s} {_number(value)}")
+                print(f"  {key:{width}s} {_number(value)}")
 
 
 def _simboard(args) -> int:
