@@ -14,14 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from analysis.linear import (
+from modelfirst.analysis.linear import (
     is_stable,
     linearize,
     poles,
     uncontrollable_modes,
     unobservable_modes,
 )
-from analysis.margins import loop_margins
+from modelfirst.analysis.margins import loop_margins
 
 
 @dataclass(frozen=True)

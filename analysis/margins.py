@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from analysis.linear import state_space
+from modelfirst.analysis.linear import state_space
 
 
 @dataclass(frozen=True)

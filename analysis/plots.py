@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import scipy.signal
 
-from analysis.margins import FrequencyResponse
+from modelfirst.analysis.margins import FrequencyResponse
 
 
 def pole_map(poles: list[dict], period: float | None, *, open_loop: list[dict] | None = None):

@@ -18,8 +18,8 @@ from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import SymbolicVectorSystem
 
-from diagrams.session import Session
-from systems.plants import CartPole, Plant
+from modelfirst.diagrams.session import Session
+from modelfirst.systems.plants import CartPole, Plant
 
 _BENCHMARKS: dict[str, Callable[[Session], dict]] = {}
 
@@ -189,7 +189,7 @@ def heapq_astar(free: np.ndarray, start, goal) -> float:
 
 
 def _random_cells(size: int, density: float, *, seed: int):
-    from planners.grid import OccupancyGrid
+    from modelfirst.planners.grid import OccupancyGrid
 
     occupied = np.random.default_rng(seed).random((size, size)) < density
     occupied[0, 0] = occupied[-1, -1] = False
@@ -209,10 +209,10 @@ def _sampling_rows(session, runs: int, budget: float) -> list[dict]:
     """OMPL-Benchmark-style table: every planner on arm-rrt and a mobile-base map."""
     from types import SimpleNamespace
 
-    from diagrams.registry import get_scenario
-    from diagrams.scenarios.planning import arm_problem
-    from planners.collision import DiscChecker, Obstacles
-    from planners.sampling import PLANNERS, BoxSpace, JointSpace, plan
+    from modelfirst.diagrams.registry import get_scenario
+    from modelfirst.diagrams.scenarios.planning import arm_problem
+    from modelfirst.planners.collision import DiscChecker, Obstacles
+    from modelfirst.planners.sampling import PLANNERS, BoxSpace, JointSpace, plan
 
     arm_p = SimpleNamespace(**get_scenario("arm-rrt").resolve({}))
     _, arm_checker = arm_problem(arm_p)
@@ -278,8 +278,8 @@ def bench_planners(session: Session) -> dict:
     arm-rrt and a mobile-base map (success rate, time, checks, length), same run."""
     from scipy.sparse.csgraph import dijkstra
 
-    from diagrams.scenarios.planning import GRID20_BLOCKS, GRID20_WALLS, large_map
-    from planners.grid import OccupancyGrid, astar
+    from modelfirst.diagrams.scenarios.planning import GRID20_BLOCKS, GRID20_WALLS, large_map
+    from modelfirst.planners.grid import OccupancyGrid, astar
 
     rows = []
     cases = [
@@ -364,9 +364,9 @@ def bench_mpc(session: Session) -> dict:
     """Cart-pole MPC (|u| ≤ 10 N, |x| ≤ 1 m soft, dt = 1/64 s) along a closed-loop run:
     per-step solve time of the persistent OSQP workspace vs rebuilding the Drake program,
     and |u − u_exact| against Clarabel on the same QP, at N = 10, 30, 100."""
-    from analysis.linear import discretize, linearize
-    from systems.controllers.mpc import MpcConfig, MpcQp
-    from systems.plants import CartPole, Plant
+    from modelfirst.analysis.linear import discretize, linearize
+    from modelfirst.systems.controllers.mpc import MpcConfig, MpcQp
+    from modelfirst.systems.plants import CartPole, Plant
 
     model = CartPole()
     eq = model.upright()
@@ -439,11 +439,11 @@ def bench_hw(session: Session) -> dict:
     from pydrake.systems.primitives import ConstantVectorSource
     from pymavlink import mavutil
 
-    from diagrams.commands import _free_udp_port, start_simulated_board
-    from hw.bridge import RoverBridge
-    from hw.link import MavlinkLink
-    from hw.probe import WallClockProbe, jitter_stats
-    from hw.protocol import M
+    from modelfirst.diagrams.commands import _free_udp_port, start_simulated_board
+    from modelfirst.hw.bridge import RoverBridge
+    from modelfirst.hw.link import MavlinkLink
+    from modelfirst.hw.probe import WallClockProbe, jitter_stats
+    from modelfirst.hw.protocol import M
 
     # 1. The pymavlink round trip (its own encode, send, parse): a heartbeat out, a
     #    COMMAND_ACK back, 1 kHz pacing.

@@ -9,8 +9,8 @@ from pydrake.common import RandomGenerator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from diagrams.session import Session
-from systems.plants import Plant, PlantModel
+from modelfirst.diagrams.session import Session
+from modelfirst.systems.plants import Plant, PlantModel
 
 LOG_PERIOD = 1.0 / 256.0
 

@@ -8,10 +8,10 @@ import json
 import signal
 import sys
 
-from analysis.report import to_jsonable
-from diagrams.benchmarks import benchmarks
-from diagrams.commands import analyze_command, bench_command, hw_command, run_command
-from diagrams.registry import scenarios
+from modelfirst.analysis.report import to_jsonable
+from modelfirst.diagrams.benchmarks import benchmarks
+from modelfirst.diagrams.commands import analyze_command, bench_command, hw_command, run_command
+from modelfirst.diagrams.registry import scenarios
 
 
 def _number(value):
@@ -50,8 +50,8 @@ def _print_bench(payload):
 
 
 def _simboard(args) -> int:
-    from hw.link import load_signing_key
-    from hw.simboard import BOARDS, Faults
+    from modelfirst.hw.link import load_signing_key
+    from modelfirst.hw.simboard import BOARDS, Faults
 
     if args.vehicle not in BOARDS:
         raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: {', '.join(BOARDS)}")

@@ -1,6 +1,6 @@
 """What the CLI commands do, as library functions returning (payload, report path).
 
-``diagrams.cli`` only parses arguments and prints; tests call these directly.
+``modelfirst.diagrams.cli`` only parses arguments and prints; tests call these directly.
 """
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ from types import SimpleNamespace
 import matplotlib.pyplot as plt
 import numpy as np
 
-from analysis.loops import LinearLoop, analyze, critical_delay
-from analysis.plots import bode_nyquist, closed_loop_response, pole_map, response_figure
-from analysis.report import to_jsonable, write_report
-from analysis.response import step_metrics
-from diagrams.benchmarks import get_benchmark
-from diagrams.registry import get_scenario, scenarios
-from diagrams.session import cli_session
+from modelfirst.analysis.loops import LinearLoop, analyze, critical_delay
+from modelfirst.analysis.plots import bode_nyquist, closed_loop_response, pole_map, response_figure
+from modelfirst.analysis.report import to_jsonable, write_report
+from modelfirst.analysis.response import step_metrics
+from modelfirst.diagrams.benchmarks import get_benchmark
+from modelfirst.diagrams.registry import get_scenario, scenarios
+from modelfirst.diagrams.session import cli_session
 
 
 def parse_overrides(pairs) -> dict[str, str]:
@@ -92,7 +92,7 @@ def _safe_stop(url: str, bridge, autopilot: str, signing_key=None, link=None):
     """The profile's safe stop (rover, motor: zero command then disarm; copter: land),
     three times (UDP may drop one), on the session's ``link`` when it has one (its .tlog
     then records the stop) or a new one; the link is closed after."""
-    from hw.link import MavlinkLink
+    from modelfirst.hw.link import MavlinkLink
 
     link = link or MavlinkLink(url, signing_key=signing_key)
     for _ in range(3):
@@ -104,7 +104,7 @@ def _safe_stop(url: str, bridge, autopilot: str, signing_key=None, link=None):
 def _wait_for_heartbeat(url: str, key, timeout: float = 30.0, process=None):
     """Block until the board at ``url`` answers (a process takes a second or two to
     start); give up at once if its ``process`` has exited."""
-    from hw.link import MavlinkLink
+    from modelfirst.hw.link import MavlinkLink
 
     link = MavlinkLink(url, signing_key=key)
     deadline = time.monotonic() + timeout
@@ -127,13 +127,13 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
     answers; returns (the process, the URL to connect to). ``faults`` are simboard
     fault options without their dashes (``"drop-rate=0.2"``, ``"deny-arming"``). Its
     stderr is kept and shown if it does not come up."""
-    from hw.link import load_signing_key
+    from modelfirst.hw.link import load_signing_key
 
     port = _free_udp_port()
     command = [
         sys.executable,
         "-m",
-        "diagrams.cli",
+        "modelfirst.diagrams.cli",
         "simboard",
         "--vehicle",
         vehicle,
@@ -179,10 +179,10 @@ def hw_command(
     (rover, motor: zero command, then disarm; copter: LAND, never a disarm in the air);
     the .tlog is flushed message by message, so it survives an interruption.
     """
-    from diagrams.scenarios.hardware import BOARDS
-    from diagrams.session import HardwareLink
-    from hw.bridge import BRIDGES
-    from hw.link import load_signing_key
+    from modelfirst.diagrams.scenarios.hardware import BOARDS
+    from modelfirst.diagrams.session import HardwareLink
+    from modelfirst.hw.bridge import BRIDGES
+    from modelfirst.hw.link import load_signing_key
 
     scenario = get_scenario(name)
     if scenario.kind != "hw":

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType, SimpleNamespace
 from typing import Any
 
-from diagrams.session import Session
+from modelfirst.diagrams.session import Session
 
 
 @dataclass
@@ -80,7 +80,7 @@ def register(
     """Decorator registering ``fn(p, session)`` as scenario ``name``.
 
     ``loop(p)`` (optional) returns the loop that ``modelfirst analyze`` studies:
-    an ``analysis.loops.LoopSpec`` or an ``analysis.loops.EstimatorSpec``.
+    an ``modelfirst.analysis.loops.LoopSpec`` or an ``modelfirst.analysis.loops.EstimatorSpec``.
     """
 
     def decorate(fn):
@@ -99,7 +99,7 @@ def register(
 
 def scenarios() -> dict[str, Scenario]:
     """All registered scenarios by name (importing every scenario module)."""
-    import diagrams.scenarios  # noqa: F401  (registers on import)
+    import modelfirst.diagrams.scenarios  # noqa: F401  (registers on import)
 
     return dict(sorted(_REGISTRY.items()))
 

@@ -57,8 +57,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from hw.link import MavlinkLink
-from hw.protocol import (
+from modelfirst.hw.link import MavlinkLink
+from modelfirst.hw.protocol import (
     ARDUPILOT,
     ATTITUDE_YAW_RATE_MASK,
     AUTOPILOTS,
@@ -74,8 +74,8 @@ from hw.protocol import (
     velocity_setpoint,
     world_to_ned,
 )
-from systems._util import check_choice, check_positive
-from systems.plants import Multicopter
+from modelfirst.systems._util import check_choice, check_positive
+from modelfirst.systems.plants import Multicopter
 
 
 class Phase(enum.IntEnum):

@@ -24,7 +24,9 @@ from pathlib import Path
 from fastcrc.crc16 import mcrf4xx
 from pymavlink import mavutil
 
-from hw.protocol import M  # (importing hw.protocol selects the MAVLink 2 dialect)
+from modelfirst.hw.protocol import (
+    M,  # (importing modelfirst.hw.protocol selects the MAVLink 2 dialect)
+)
 
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, length, incompat, compat, seq, sys, comp, id
 _CRC = struct.Struct("<H")

@@ -7,8 +7,8 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from hw.bridge import LINK_STATUS_FIELDS, CommandFault, Phase
-from systems._util import check_positive
+from modelfirst.hw.bridge import LINK_STATUS_FIELDS, CommandFault, Phase
+from modelfirst.systems._util import check_positive
 
 
 class WallClockProbe(LeafSystem):

@@ -38,8 +38,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from hw.link import MavlinkLink
-from hw.protocol import (
+from modelfirst.hw.link import MavlinkLink
+from modelfirst.hw.protocol import (
     ARDUPILOT,
     AUTOPILOTS,
     COPTER_MODES,
@@ -57,9 +57,9 @@ from hw.protocol import (
     rotate_yaw,
     world_to_ned,
 )
-from systems._util import check_choice, check_positive
-from systems.estimators.kalman import rk4_step
-from systems.plants import DcMotor, Multicopter, MulticopterVelocity, Unicycle
+from modelfirst.systems._util import check_choice, check_positive
+from modelfirst.systems.estimators.kalman import rk4_step
+from modelfirst.systems.plants import DcMotor, Multicopter, MulticopterVelocity, Unicycle
 
 HOME = (43.6045, 1.4440, 150.0)  # latitude [deg], longitude [deg], altitude MSL [m]
 EARTH_RADIUS = 6_378_137.0
@@ -363,7 +363,7 @@ class NavigationBoard(Board):
 
 
 class RoverBoard(NavigationBoard):
-    """ArduPilot Rover in GUIDED on a :class:`~systems.plants.Unicycle` (module text)."""
+    """ArduPilot Rover in GUIDED on a :class:`~modelfirst.systems.plants.Unicycle` (module text)."""
 
     mav_type = M.MAV_TYPE_GROUND_ROVER
     modes = (ROVER_HOLD, ROVER_GUIDED)
@@ -596,7 +596,7 @@ class CopterBoard(NavigationBoard):
 
 
 class MotorBoard(Board):
-    """A motor board: :class:`~systems.plants.DcMotor` behind a transport delay.
+    """A motor board: :class:`~modelfirst.systems.plants.DcMotor` behind a transport delay.
 
     Takes SET_ACTUATOR_CONTROL_TARGET (group 0, ``controls[0]`` × 12 V), applies
     it ``delay`` [s] later (the board's own latency, what identification should

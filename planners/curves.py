@@ -2,7 +2,7 @@ r"""Car-like motion: Dubins and Reeds–Shepp spaces (OMPL) and kinodynamic plan
 
 * :class:`CarSpace` — SE(2) where the local motion between two poses is the
   shortest Dubins (forward only) or Reeds–Shepp (forward and reverse) curve of
-  minimum radius R; it plugs into :func:`planners.sampling.plan`. Motions are
+  minimum radius R; it plugs into :func:`modelfirst.planners.sampling.plan`. Motions are
   checked exactly for a disc robot: along the curve the disc moves by its arc
   length, so stepping by the clearance cannot skip an obstacle.
 * :func:`plan_kinodynamic` — OMPL control-based RRT/EST/KPIECE with *our*
@@ -20,9 +20,9 @@ import numpy as np
 from ompl import base as ob
 from ompl import control as oc
 
-from planners.sampling import SE2Space, seed_once
-from systems.estimators.kalman import rk4_step
-from systems.plants import Ackermann, PlantModel
+from modelfirst.planners.sampling import SE2Space, seed_once
+from modelfirst.systems.estimators.kalman import rk4_step
+from modelfirst.systems.plants import Ackermann, PlantModel
 
 
 @dataclass(frozen=True)
@@ -203,7 +203,7 @@ def replay(model: PlantModel, result: KinodynamicResult, start, *, session):
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
-    from diagrams.builders import simulate_plant
+    from modelfirst.diagrams.builders import simulate_plant
 
     breaks = np.concatenate([[0.0], np.cumsum(result.durations)])
     inputs = PiecewisePolynomial.ZeroOrderHold(

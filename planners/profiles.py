@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from systems._util import check_positive
+from modelfirst.systems._util import check_positive
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from planners.collision import wrap_angles
+from modelfirst.planners.collision import wrap_angles
 
 ou.setLogLevel(ou.LogLevel.LOG_WARN)
 

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from planners.grid import OccupancyGrid
-from systems._util import check_positive
+from modelfirst.planners.grid import OccupancyGrid
+from modelfirst.systems._util import check_positive
 
 
 def points_free(grid: OccupancyGrid, points) -> bool:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from diagrams.session import Session
+from modelfirst.diagrams.session import Session
 
 
 @pytest.fixture

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from analysis.design import place
-from diagrams.cli import main
-from diagrams.registry import scenarios
+from modelfirst.analysis.design import place
+from modelfirst.diagrams.cli import main
+from modelfirst.diagrams.registry import scenarios
 
 LOOPS = [
     "motor-p",
@@ -76,10 +76,10 @@ def test_luenberger_motor_converges_like_the_observer_poles(capsys):
 def test_cartpole_lqr_basin_is_a_real_boundary(capsys):
     from types import SimpleNamespace
 
-    from diagrams.registry import get_scenario
-    from diagrams.scenarios.control import _cartpole_lqr, _recovers
-    from diagrams.session import Session
-    from systems.controllers import StateFeedback
+    from modelfirst.diagrams.registry import get_scenario
+    from modelfirst.diagrams.scenarios.control import _cartpole_lqr, _recovers
+    from modelfirst.diagrams.session import Session
+    from modelfirst.systems.controllers import StateFeedback
 
     out = run_json(capsys, "run", "cartpole-lqr", "--set", "bisection_steps=6")
     width = out["metrics"]["basin_half_width_rad"]

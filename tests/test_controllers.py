@@ -5,11 +5,11 @@ import pytest
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.primitives import Adder, ConstantVectorSource
 
-from analysis.design import servo_lqr
-from analysis.linear import linearize
-from analysis.response import step_metrics
-from diagrams.builders import feedback, simulate_plant
-from systems.controllers import (
+from modelfirst.analysis.design import servo_lqr
+from modelfirst.analysis.linear import linearize
+from modelfirst.analysis.response import step_metrics
+from modelfirst.diagrams.builders import feedback, simulate_plant
+from modelfirst.systems.controllers import (
     ControllerStatus,
     DiscretePid,
     DiscretePid_,
@@ -19,7 +19,7 @@ from systems.controllers import (
     ServoStateFeedback,
     StateFeedback,
 )
-from systems.plants import DcMotor, DiscreteMotor, LinearPlant
+from modelfirst.systems.plants import DcMotor, DiscreteMotor, LinearPlant
 
 
 def eval_control(block, reference, measurement):

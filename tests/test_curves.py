@@ -5,11 +5,17 @@ import json
 import numpy as np
 import pytest
 
-from diagrams.cli import main
-from planners.collision import DiscChecker, Obstacles
-from planners.curves import CarSpace, ackermann_limits, curve_length, plan_kinodynamic, replay
-from planners.sampling import densify, plan
-from systems.plants import Ackermann
+from modelfirst.diagrams.cli import main
+from modelfirst.planners.collision import DiscChecker, Obstacles
+from modelfirst.planners.curves import (
+    CarSpace,
+    ackermann_limits,
+    curve_length,
+    plan_kinodynamic,
+    replay,
+)
+from modelfirst.planners.sampling import densify, plan
+from modelfirst.systems.plants import Ackermann
 
 R = 0.3 / np.tan(np.pi / 6)  # the course's car: L = 0.3 m, φ_max = 30°
 
@@ -99,7 +105,7 @@ def test_car_scenarios_report_their_metrics(capsys):
 
 
 def test_kinodynamic_unicycle_uses_its_own_limits(session):
-    from systems.plants import Unicycle
+    from modelfirst.systems.plants import Unicycle
 
     robot = Unicycle()
     checker = DiscChecker(0.15, Obstacles(circles=[(2.5, 2.5, 0.7)]))

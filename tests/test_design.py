@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from analysis.design import (
+from modelfirst.analysis.design import (
     PidGains,
     ackermann,
     dlqr,
@@ -19,7 +19,7 @@ from analysis.design import (
     servo_lqr,
     ziegler_nichols,
 )
-from analysis.margins import loop_margins
+from modelfirst.analysis.margins import loop_margins
 
 DI_A = np.array([[0.0, 1.0], [0.0, 0.0]])
 DI_B = np.array([[0.0], [1.0]])

@@ -10,20 +10,20 @@ from pydrake.systems.estimators import (
 )
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
-from analysis.design import observer_gain
-from analysis.linear import discretize
-from analysis.response import ramp_error
-from diagrams.builders import simulate_plant
-from diagrams.session import Session
-from systems.estimators import (
+from modelfirst.analysis.design import observer_gain
+from modelfirst.analysis.linear import discretize
+from modelfirst.analysis.response import ramp_error
+from modelfirst.diagrams.builders import simulate_plant
+from modelfirst.diagrams.session import Session
+from modelfirst.systems.estimators import (
     BackwardDifference,
     DiscreteObserver,
     ExtendedKalmanFilter,
     TimeVaryingKalmanFilter,
     rk4_step,
 )
-from systems.plants import DcMotorCurrent, LinearPlant, Pendulum, Plant
-from systems.sensors import AddGaussianNoise, Quantizer
+from modelfirst.systems.plants import DcMotorCurrent, LinearPlant, Pendulum, Plant
+from modelfirst.systems.sensors import AddGaussianNoise, Quantizer
 
 A = np.array([[1.0, 0.05], [-0.1, 0.95]])
 B = np.array([[0.0], [0.05]])

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.sparse.csgraph import dijkstra
 
-from diagrams.benchmarks import grid_graph
-from planners.grid import GridReplanner, OccupancyGrid, astar, astar_cells
-from planners.smoothing import (
+from modelfirst.diagrams.benchmarks import grid_graph
+from modelfirst.planners.grid import GridReplanner, OccupancyGrid, astar, astar_cells
+from modelfirst.planners.smoothing import (
     feasibility,
     fillet,
     points_free,
@@ -129,7 +129,7 @@ def test_string_pulling_and_arcs_stay_free_and_feasible(rng):
 
 
 def test_straight_line_timing_is_the_trapezoid():
-    from planners.profiles import TrapezoidalProfile
+    from modelfirst.planners.profiles import TrapezoidalProfile
 
     grid = OccupancyGrid(np.zeros((10, 40), bool), 0.1)
     path = fillet(grid, [[0.05, 0.5], [3.05, 0.5]], 0.3)
@@ -153,7 +153,7 @@ def test_feasibility_of_a_square_corner():
 
 
 def TrapezoidalDuration(distance):
-    from planners.profiles import TrapezoidalProfile
+    from modelfirst.planners.profiles import TrapezoidalProfile
 
     return TrapezoidalProfile(distance, 1.0, 1.0).duration
 
@@ -173,7 +173,7 @@ def test_grid_from_image(tmp_path):
 def test_plan_grid_20_course_exercise(capsys):
     import json
 
-    from diagrams.cli import main
+    from modelfirst.diagrams.cli import main
 
     assert main(["plan", "grid-20", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -14,7 +14,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 from pymavlink import mavutil
 
-from hw.bridge import (
+from modelfirst.hw.bridge import (
     INTERVAL_TRIES,
     TELEMETRY_FIELDS,
     CommandFault,
@@ -23,8 +23,8 @@ from hw.bridge import (
     RoverBridge,
     decode_telemetry,
 )
-from hw.link import MavlinkLink, load_signing_key
-from hw.protocol import (
+from modelfirst.hw.link import MavlinkLink, load_signing_key
+from modelfirst.hw.protocol import (
     COPTER_GUIDED,
     PX4_LOITER,
     PX4_OFFBOARD,
@@ -37,7 +37,7 @@ from hw.protocol import (
     quaternion_to_euler,
     set_mode_params,
 )
-from hw.simboard import HOME, CopterBoard, Faults, RoverBoard
+from modelfirst.hw.simboard import HOME, CopterBoard, Faults, RoverBoard
 
 PORTS = itertools.count(14600)
 Rig = collections.namedtuple("Rig", "board bridge command simulator log context land ok")
@@ -249,7 +249,7 @@ def test_send_hands_frames_over_in_order_and_close_sends_them_all(tmp_path):
 
 
 def test_a_refused_send_is_counted_and_never_raised():
-    from diagrams.commands import _free_udp_port
+    from modelfirst.diagrams.commands import _free_udp_port
 
     link = MavlinkLink(f"udpout:127.0.0.1:{_free_udp_port()}")  # nobody listens there
     for _ in range(5):
@@ -442,7 +442,7 @@ def test_tlog_replays_with_pymavlink(rig, tmp_path):
 
 
 def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
-    from diagrams.cli import main
+    from modelfirst.diagrams.cli import main
 
     assert main(["simboard", "--vehicle", "blimp"]) == 2
     assert "unknown vehicle 'blimp'; valid: rover, copter, motor" in capsys.readouterr().err
@@ -454,7 +454,7 @@ def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
 def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, capsys):
     import json
 
-    from diagrams.cli import main
+    from modelfirst.diagrams.cli import main
 
     assert main(["run", "rover-square", "--set", "side=0.3", "--json"]) == 0
     simulated = json.loads(capsys.readouterr().out)["metrics"]
@@ -509,7 +509,7 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
     import sys
 
     out = tmp_path / "session"
-    command = [sys.executable, "-m", "diagrams.cli", "hw", "rover-square", "--json"]
+    command = [sys.executable, "-m", "modelfirst.diagrams.cli", "hw", "rover-square", "--json"]
     process = subprocess.Popen(
         [*command, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -530,7 +530,7 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
 def test_motor_identification_and_speed_loop_through_the_board(capsys):
     import json
 
-    from diagrams.cli import main
+    from modelfirst.diagrams.cli import main
 
     assert main(["hw", "motor-identify", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)["metrics"]
@@ -548,7 +548,7 @@ def test_motor_identification_and_speed_loop_through_the_board(capsys):
 
 
 def test_first_order_plus_delay_fit_is_exact_on_its_model():
-    from analysis.fit import fit_first_order_plus_delay
+    from modelfirst.analysis.fit import fit_first_order_plus_delay
 
     t = np.linspace(0, 3, 30001)
     y = np.where(t > 1.05, 2.0 * (1 - np.exp(-(t - 1.05) / 0.2)), 0.0)
@@ -667,7 +667,7 @@ def test_px4_prestream_rejection_attitude_target_and_offboard_loss(rig):
 def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
     import json
 
-    from diagrams.cli import main
+    from modelfirst.diagrams.cli import main
 
     short = ["--set", "leg=1.0", "--set", "altitude=1.0"]
     assert main(["run", "copter-velocity", *short, "--json"]) == 0
@@ -693,7 +693,7 @@ def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
 def test_board_faults_reach_the_simulated_board_process(capsys):
     import json
 
-    from diagrams.cli import main
+    from modelfirst.diagrams.cli import main
 
     hw = ["hw", "rover-square", "--duration", "4", "--board-fault", "deny-arming", "--json"]
     assert main(hw) == 0

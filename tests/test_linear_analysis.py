@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from analysis.linear import (
+from modelfirst.analysis.linear import (
     controllability_matrix,
     discretize,
     is_detectable,
@@ -16,8 +16,8 @@ from analysis.linear import (
     uncontrollable_modes,
     unobservable_modes,
 )
-from analysis.margins import loop_margins
-from analysis.response import (
+from modelfirst.analysis.margins import loop_margins
+from modelfirst.analysis.response import (
     second_order_overshoot,
     second_order_settling_time,
     step_metrics,

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from analysis.linear import discretize, linearize
-from diagrams.cli import main
-from systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
-from systems.plants import CartPole, Plant
+from modelfirst.analysis.linear import discretize, linearize
+from modelfirst.diagrams.cli import main
+from modelfirst.systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
+from modelfirst.systems.plants import CartPole, Plant
 
 CP = CartPole()
 EQ = CP.upright()

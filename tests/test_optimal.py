@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from diagrams.cli import main
-from diagrams.registry import get_scenario
-from systems.controllers.bang_bang import BangBang, BangBangMode
-from systems.controllers.swing_up import EnergySwingUp
-from systems.plants import Pendulum
+from modelfirst.diagrams.cli import main
+from modelfirst.diagrams.registry import get_scenario
+from modelfirst.systems.controllers.bang_bang import BangBang, BangBangMode
+from modelfirst.systems.controllers.swing_up import EnergySwingUp
+from modelfirst.systems.plants import Pendulum
 
 
 def run_json(capsys, *argv):

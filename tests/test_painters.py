@@ -5,8 +5,8 @@ import pytest
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import DiagramBuilder
 
-from systems.plants import CartPole, Pendulum, PlanarArm
-from systems.visualizers import (
+from modelfirst.systems.plants import CartPole, Pendulum, PlanarArm
+from modelfirst.systems.visualizers import (
     MakeArmPainter,
     MakeCartPolePainter,
     MakeMobileBasePainter,
@@ -82,7 +82,7 @@ def test_paths_and_obstacles_are_drawn(meshcat):
 
 
 def test_occupancy_rows_are_merged_into_boxes(meshcat):
-    from systems.visualizers import paint_occupancy
+    from modelfirst.systems.visualizers import paint_occupancy
 
     occupied = np.zeros((3, 5), bool)
     occupied[0, 1:4] = True  # one run

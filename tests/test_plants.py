@@ -5,10 +5,10 @@ import pytest
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.symbolic import Expression, Variable
 
-from analysis.fit import fit_circle
-from analysis.linear import linearize
-from diagrams.builders import run_open_loop
-from systems.plants import (
+from modelfirst.analysis.fit import fit_circle
+from modelfirst.analysis.linear import linearize
+from modelfirst.diagrams.builders import run_open_loop
+from modelfirst.systems.plants import (
     Ackermann,
     CartPole,
     DcMotor,
@@ -373,7 +373,7 @@ def test_simulated_copter_lands_without_crossing_the_ground():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-    from systems.controllers.mission import MakeSimulatedCopter
+    from modelfirst.systems.controllers.mission import MakeSimulatedCopter
 
     builder = DiagramBuilder()
     copter = builder.AddSystem(MakeSimulatedCopter())

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planners.profiles import TrapezoidalProfile
+from modelfirst.planners.profiles import TrapezoidalProfile
 
 
 def course_profile(distance, v_max, a_max, dt):

@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from planners.collision import ArmChecker, DiscChecker, Obstacles
-from planners.sampling import PLANNERS, BoxSpace, JointSpace, SE2Space, densify, plan
-from systems.plants import PlanarArm
+from modelfirst.planners.collision import ArmChecker, DiscChecker, Obstacles
+from modelfirst.planners.sampling import PLANNERS, BoxSpace, JointSpace, SE2Space, densify, plan
+from modelfirst.systems.plants import PlanarArm
 
 ARM = PlanarArm(link_lengths=(1.0, 0.8))
 OBSTACLES = Obstacles(
@@ -154,7 +154,7 @@ def test_arm_rrt_is_reproducible_from_its_seed_across_processes():
             [
                 sys.executable,
                 "-m",
-                "diagrams.cli",
+                "modelfirst.diagrams.cli",
                 "plan",
                 "arm-rrt",
                 "--set",

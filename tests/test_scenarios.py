@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diagrams.cli import main
-from diagrams.registry import get_scenario
+from modelfirst.diagrams.cli import main
+from modelfirst.diagrams.registry import get_scenario
 
 FOUNDATION = {
     "odometry-uncertainty",

@@ -1,3 +1,3 @@
 """Scenario modules; importing this package registers every scenario."""
 
-from diagrams.scenarios import control, hardware, kinematics, optimal, planning  # noqa: F401
+from modelfirst.diagrams.scenarios import control, hardware, kinematics, optimal, planning  # noqa: F401

@@ -12,17 +12,17 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from analysis.design import dlqr, lqr, observer_gain, pid_grid_search, place
-from analysis.fit import fit_first_order_step
-from analysis.linear import discretize, linearize, poles
-from analysis.loops import EstimatorSpec, LinearLoop, LoopSpec, critical_delay
-from analysis.response import second_order_overshoot, step_metrics
-from diagrams.builders import feedback, run_open_loop, simulate_plant
-from diagrams.registry import ScenarioResult, register
-from diagrams.session import Session
-from systems.controllers import DiscretePid, Pid, PidConfig, StateFeedback
-from systems.estimators import BackwardDifference, DiscreteObserver, ExtendedKalmanFilter
-from systems.plants import (
+from modelfirst.analysis.design import dlqr, lqr, observer_gain, pid_grid_search, place
+from modelfirst.analysis.fit import fit_first_order_step
+from modelfirst.analysis.linear import discretize, linearize, poles
+from modelfirst.analysis.loops import EstimatorSpec, LinearLoop, LoopSpec, critical_delay
+from modelfirst.analysis.response import second_order_overshoot, step_metrics
+from modelfirst.diagrams.builders import feedback, run_open_loop, simulate_plant
+from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.diagrams.session import Session
+from modelfirst.systems.controllers import DiscretePid, Pid, PidConfig, StateFeedback
+from modelfirst.systems.estimators import BackwardDifference, DiscreteObserver, ExtendedKalmanFilter
+from modelfirst.systems.plants import (
     CartPole,
     DcMotor,
     DcMotorCurrent,
@@ -31,8 +31,8 @@ from systems.plants import (
     Pendulum,
     Plant,
 )
-from systems.sensors import AddGaussianNoise
-from systems.visualizers import MakeCartPolePainter
+from modelfirst.systems.sensors import AddGaussianNoise
+from modelfirst.systems.visualizers import MakeCartPolePainter
 
 
 def _time_plot(title, t, series, ylabel):

@@ -9,16 +9,16 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from analysis.fit import FirstOrderPlusDelay, fit_first_order_plus_delay
-from analysis.response import StepMetrics, step_metrics
-from diagrams.registry import ScenarioResult, register
-from hw.bridge import CopterBridge, MotorBridge, RoverBridge
-from hw.link import MavlinkLink
-from hw.probe import LinkMonitor, WallClockProbe, jitter_stats
-from systems.controllers import DiscretePid, PidConfig
-from systems.controllers.mission import MakeSimulatedCopter, VelocityMission
-from systems.controllers.waypoints import WaypointFollower
-from systems.plants import DcMotor, Plant, Unicycle
+from modelfirst.analysis.fit import FirstOrderPlusDelay, fit_first_order_plus_delay
+from modelfirst.analysis.response import StepMetrics, step_metrics
+from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.hw.bridge import CopterBridge, MotorBridge, RoverBridge
+from modelfirst.hw.link import MavlinkLink
+from modelfirst.hw.probe import LinkMonitor, WallClockProbe, jitter_stats
+from modelfirst.systems.controllers import DiscretePid, PidConfig
+from modelfirst.systems.controllers.mission import MakeSimulatedCopter, VelocityMission
+from modelfirst.systems.controllers.waypoints import WaypointFollower
+from modelfirst.systems.plants import DcMotor, Plant, Unicycle
 
 TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it; the probe's period
 """Sessions are paced tick by tick (``Session.simulate(realtime=TICK)``). Off the grid,

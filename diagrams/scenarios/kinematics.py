@@ -7,11 +7,11 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 
-from analysis.fit import fit_circle, fit_first_order_step
-from diagrams.builders import LOG_PERIOD, run_open_loop
-from diagrams.registry import ScenarioResult, register
-from planners.profiles import TrapezoidalProfile
-from systems.plants import (
+from modelfirst.analysis.fit import fit_circle, fit_first_order_step
+from modelfirst.diagrams.builders import LOG_PERIOD, run_open_loop
+from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.planners.profiles import TrapezoidalProfile
+from modelfirst.systems.plants import (
     Ackermann,
     DcMotor,
     MakePlanarArmMultibody,
@@ -19,8 +19,8 @@ from systems.plants import (
     Unicycle,
     UnreachableError,
 )
-from systems.sensors import WheelOdometry, odometry_step
-from systems.visualizers import (
+from modelfirst.systems.sensors import WheelOdometry, odometry_step
+from modelfirst.systems.visualizers import (
     MakeArmPainter,
     MakeMobileBasePainter,
     paint_path,

@@ -5,17 +5,17 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from analysis.design import lqr
-from analysis.linear import discretize, linearize
-from diagrams.builders import feedback, simulate_plant
-from diagrams.registry import ScenarioResult, register
-from systems.controllers import StateFeedback
-from systems.controllers.bang_bang import BangBang
-from systems.controllers.ltv_mpc import UnicycleTrackingMpc
-from systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
-from systems.controllers.swing_up import EnergySwingUp, SwingUpMode
-from systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant, Unicycle
-from systems.visualizers import (
+from modelfirst.analysis.design import lqr
+from modelfirst.analysis.linear import discretize, linearize
+from modelfirst.diagrams.builders import feedback, simulate_plant
+from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.systems.controllers import StateFeedback
+from modelfirst.systems.controllers.bang_bang import BangBang
+from modelfirst.systems.controllers.ltv_mpc import UnicycleTrackingMpc
+from modelfirst.systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
+from modelfirst.systems.controllers.swing_up import EnergySwingUp, SwingUpMode
+from modelfirst.systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant, Unicycle
+from modelfirst.systems.visualizers import (
     MakeCartPolePainter,
     MakeMobileBasePainter,
     MakePendulumPainter,
@@ -383,7 +383,7 @@ def mpc_solvers(p, session):
     offset_theta=0.2,
 )
 def robot_mpc(p, session):
-    from diagrams.scenarios.planning import grid20_map, grid20_trajectory
+    from modelfirst.diagrams.scenarios.planning import grid20_map, grid20_trajectory
 
     trajectory = grid20_trajectory()
     if session.meshcat is not None:

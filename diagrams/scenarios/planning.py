@@ -8,14 +8,26 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from diagrams.registry import ScenarioResult, register
-from planners.collision import ArmChecker, DiscChecker, Obstacles
-from planners.curves import CarSpace, ackermann_limits, curve_length, plan_kinodynamic, replay
-from planners.grid import OccupancyGrid, astar
-from planners.sampling import JointSpace, densify, path_length, plan
-from planners.smoothing import feasibility, fillet, points_free, string_pull, time_parameterize
-from systems.plants import Ackermann, PlanarArm
-from systems.visualizers import (
+from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.planners.collision import ArmChecker, DiscChecker, Obstacles
+from modelfirst.planners.curves import (
+    CarSpace,
+    ackermann_limits,
+    curve_length,
+    plan_kinodynamic,
+    replay,
+)
+from modelfirst.planners.grid import OccupancyGrid, astar
+from modelfirst.planners.sampling import JointSpace, densify, path_length, plan
+from modelfirst.planners.smoothing import (
+    feasibility,
+    fillet,
+    points_free,
+    string_pull,
+    time_parameterize,
+)
+from modelfirst.systems.plants import Ackermann, PlanarArm
+from modelfirst.systems.visualizers import (
     MakeArmPainter,
     MakeMobileBasePainter,
     paint_obstacles,

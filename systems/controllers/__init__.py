@@ -1,6 +1,6 @@
 """Controllers: PID (continuous and discrete) and state feedback (static and servo)."""
 
-from systems.controllers.pid import (
+from modelfirst.systems.controllers.pid import (
     ControllerStatus,
     DiscretePid,
     DiscretePid_,
@@ -8,7 +8,7 @@ from systems.controllers.pid import (
     Pid_,
     PidConfig,
 )
-from systems.controllers.state_feedback import (
+from modelfirst.systems.controllers.state_feedback import (
     ServoStateFeedback,
     ServoStateFeedback_,
     StateFeedback,

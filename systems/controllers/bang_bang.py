@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from systems._util import check_positive, is_float_array
+from modelfirst.systems._util import check_positive, is_float_array
 
 
 class BangBangMode(enum.IntEnum):

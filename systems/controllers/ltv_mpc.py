@@ -26,12 +26,12 @@ import scipy.sparse as sp
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from systems._util import as_matrix, check_positive
-from systems.controllers.mpc import MpcStatus
+from modelfirst.systems._util import as_matrix, check_positive
+from modelfirst.systems.controllers.mpc import MpcStatus
 
 
 class UnicycleTrackingMpc(LeafSystem):
-    """LTV MPC for :class:`~systems.plants.Unicycle` (command input).
+    """LTV MPC for :class:`~modelfirst.systems.plants.Unicycle` (command input).
 
     .. pydrake_system::
 

@@ -14,8 +14,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
-from systems._util import check_positive
-from systems.plants import MulticopterVelocity, Plant
+from modelfirst.systems._util import check_positive
+from modelfirst.systems.plants import MulticopterVelocity, Plant
 
 
 class MissionPhase(enum.IntEnum):

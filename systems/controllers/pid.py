@@ -3,7 +3,7 @@
 One law (:func:`pid_terms`), two blocks: :class:`Pid` (continuous time) and
 :class:`DiscretePid` (sampled, backward-Euler integral). Both support
 scalar conversion to ``AutoDiffXd`` so a loop containing them can be
-linearised (``analysis.linear.linearize``).
+linearised (``modelfirst.analysis.linear.linearize``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from systems._util import check_choice, check_positive, clip, is_float_array
+from modelfirst.systems._util import check_choice, check_positive, clip, is_float_array
 
 
 class ControllerStatus(enum.IntEnum):

@@ -7,8 +7,8 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from systems._util import as_matrix, check_positive, check_vector, clip, is_float_array
-from systems.controllers.pid import ControllerStatus
+from modelfirst.systems._util import as_matrix, check_positive, check_vector, clip, is_float_array
+from modelfirst.systems.controllers.pid import ControllerStatus
 
 
 def _gain(K):
@@ -32,7 +32,7 @@ def StateFeedback_(T):
 
         .. math:: u = \mathrm{sat}_{u_{max}}\big(u_{ref} - K(x - x_{ref})\big)
 
-        ``K`` (m×n) from ``analysis.design`` (``lqr``, ``place``...);
+        ``K`` (m×n) from ``modelfirst.analysis.design`` (``lqr``, ``place``...);
         ``x_ref`` (n) and ``u_ref`` (m) default to zero; ``u_max`` is a
         symmetric bound (inf: none). Angles that wrap (``wrap``: indices of
         state entries) are compared modulo 2π, so an upright pendulum at
@@ -110,7 +110,7 @@ def ServoStateFeedback_(T):
 
         .. math:: \dot z = r - Cx,\qquad u = \mathrm{sat}(-Kx - K_i z)
 
-        ``(K, K_i)`` from ``analysis.design.servo_lqr``. The integrator is
+        ``(K, K_i)`` from ``modelfirst.analysis.design.servo_lqr``. The integrator is
         clamped while the output saturates (anti-windup). A non-finite
         input freezes the integrator and outputs zero.
         """

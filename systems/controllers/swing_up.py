@@ -25,8 +25,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from systems._util import as_matrix, check_positive, is_float_array
-from systems.plants import CartPole, Pendulum
+from modelfirst.systems._util import as_matrix, check_positive, is_float_array
+from modelfirst.systems.plants import CartPole, Pendulum
 
 
 class SwingUpMode(enum.IntEnum):
@@ -50,7 +50,7 @@ class EnergySwingUp(LeafSystem):
     ----------
     model : Pendulum or CartPole
     K : array (1, n)
-        LQR gain at the upright equilibrium (``analysis.design.lqr`` on
+        LQR gain at the upright equilibrium (``modelfirst.analysis.design.lqr`` on
         ``linearize(Plant(model), *model.upright())``).
     u_max : float
         Actuator limit [N·m or N]; both laws are saturated.

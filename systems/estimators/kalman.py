@@ -7,7 +7,7 @@ normalised squared value (NIS) for monitoring: for a consistent filter,
 (mean = measurement dimension). Steady-state filters come from Drake:
 ``SteadyStateKalmanFilter`` (continuous, a ``LuenbergerObserver``) and
 ``DiscreteTimeSteadyStateKalmanFilter`` (the gain, for
-:class:`~systems.estimators.luenberger.DiscreteObserver`).
+:class:`~modelfirst.systems.estimators.luenberger.DiscreteObserver`).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from systems._util import as_matrix, check_positive, check_vector, state_space
-from systems.plants.base import PlantModel
+from modelfirst.systems._util import as_matrix, check_positive, check_vector, state_space
+from modelfirst.systems.plants.base import PlantModel
 
 
 def _covariance(name, value, n):

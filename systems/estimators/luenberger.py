@@ -6,7 +6,13 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from systems._util import as_matrix, check_positive, check_vector, is_float_array, state_space
+from modelfirst.systems._util import (
+    as_matrix,
+    check_positive,
+    check_vector,
+    is_float_array,
+    state_space,
+)
 
 
 class DiscreteObserver(LeafSystem):
@@ -24,7 +30,7 @@ class DiscreteObserver(LeafSystem):
     .. math:: \hat x_{k+1} = A\hat x_k + B u_k + L\,(y_k - C\hat x_k)
 
     The estimation error obeys :math:`e_{k+1} = (A - LC)e_k`: choose L with
-    ``analysis.design.observer_gain`` (Luenberger) or from a steady-state
+    ``modelfirst.analysis.design.observer_gain`` (Luenberger) or from a steady-state
     Kalman design (``DiscreteTimeSteadyStateKalmanFilter``). ``period`` [s]
     is the sample time. A non-finite measurement skips the correction
     (open-loop prediction) for that sample.

@@ -1,16 +1,16 @@
 """Plant models and the :class:`Plant` LeafSystem that wraps any of them."""
 
-from systems.plants.ackermann import Ackermann
-from systems.plants.base import Equilibrium, OutputSpec, Plant, Plant_, PlantModel
-from systems.plants.cart_pole import CartPole
-from systems.plants.dc_motor import DcMotor, DcMotorCurrent, DiscreteMotor
-from systems.plants.double_integrator import DoubleIntegrator
-from systems.plants.holonomic import Holonomic
-from systems.plants.linear import LinearPlant
-from systems.plants.multicopter import Multicopter, MulticopterVelocity
-from systems.plants.pendulum import Pendulum
-from systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
-from systems.plants.unicycle import Unicycle
+from modelfirst.systems.plants.ackermann import Ackermann
+from modelfirst.systems.plants.base import Equilibrium, OutputSpec, Plant, Plant_, PlantModel
+from modelfirst.systems.plants.cart_pole import CartPole
+from modelfirst.systems.plants.dc_motor import DcMotor, DcMotorCurrent, DiscreteMotor
+from modelfirst.systems.plants.double_integrator import DoubleIntegrator
+from modelfirst.systems.plants.holonomic import Holonomic
+from modelfirst.systems.plants.linear import LinearPlant
+from modelfirst.systems.plants.multicopter import Multicopter, MulticopterVelocity
+from modelfirst.systems.plants.pendulum import Pendulum
+from modelfirst.systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
+from modelfirst.systems.plants.unicycle import Unicycle
 
 __all__ = [
     "Ackermann",

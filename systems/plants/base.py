@@ -1,6 +1,6 @@
 """One plant model, many uses: the :class:`Plant` LeafSystem and batch numerics.
 
-A *model* (a frozen dataclass such as :class:`~systems.plants.Unicycle`) holds
+A *model* (a frozen dataclass such as :class:`~modelfirst.systems.plants.Unicycle`) holds
 the physical parameters and writes its dynamics once, in
 :meth:`PlantModel.dynamics`, generically over the scalar type and vectorised
 over a batch of states. :class:`Plant` wraps any model into a Drake
@@ -11,7 +11,7 @@ over a batch of states. :class:`Plant` wraps any model into a Drake
 Example
 -------
 >>> from pydrake.systems.framework import DiagramBuilder
->>> from systems.plants import Plant, Unicycle
+>>> from modelfirst.systems.plants import Plant, Unicycle
 >>> builder = DiagramBuilder()
 >>> robot = builder.AddSystem(Plant(Unicycle()))
 >>> robot.get_input_port().get_name()
@@ -27,7 +27,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from systems._util import check_batch, is_float_array
+from modelfirst.systems._util import check_batch, is_float_array
 
 
 @dataclass(frozen=True)

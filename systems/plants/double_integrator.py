@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from systems._util import stack
-from systems.plants.base import Equilibrium, PlantModel
+from modelfirst.systems._util import stack
+from modelfirst.systems.plants.base import Equilibrium, PlantModel
 
 
 @dataclass(frozen=True)

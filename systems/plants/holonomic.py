@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from systems._util import check_choice, check_positive, stack
-from systems.plants.base import PlantModel, pose_output
+from modelfirst.systems._util import check_choice, check_positive, stack
+from modelfirst.systems.plants.base import PlantModel, pose_output
 
 
 @dataclass(frozen=True)

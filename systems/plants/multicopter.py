@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from systems._util import check_positive, clip, stack
-from systems.plants.base import Equilibrium, PlantModel
+from modelfirst.systems._util import check_positive, clip, stack
+from modelfirst.systems.plants.base import Equilibrium, PlantModel
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")
 

@@ -14,8 +14,8 @@ import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from systems._util import check_batch, check_positive, check_vector, clip
-from systems.plants.base import OutputSpec, PlantModel
+from modelfirst.systems._util import check_batch, check_positive, check_vector, clip
+from modelfirst.systems.plants.base import OutputSpec, PlantModel
 
 
 class UnreachableError(ValueError):

@@ -1,6 +1,6 @@
 """Meshcat painters for every plant, paths and obstacles."""
 
-from systems.visualizers.painters import (
+from modelfirst.systems.visualizers.painters import (
     MakeArmPainter,
     MakeCartPolePainter,
     MakeMobileBasePainter,
