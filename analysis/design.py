@@ -18,7 +18,7 @@ from pydrake.systems.controllers import (
 from pydrake.systems.primitives import LinearSystem
 
 from modelfirst.analysis.linear import controllability_matrix, uncontrollable_modes
-from modelfirst.systems._util import as_matrix, state_space
+from modelfirst.systems.validation import as_matrix, state_space
 
 
 def _check_controllable(A, B, what="placement"):

@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.framework import InputPortIndex, OutputPortIndex
 from pydrake.systems.primitives import FirstOrderTaylorApproximation, Linearize
 
-from modelfirst.systems._util import state_space
+from modelfirst.systems.validation import state_space
 
 
 def _port_index(system, kind: str, name: str | None):

@@ -18,8 +18,8 @@ from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import SymbolicVectorSystem
 
-from modelfirst.diagrams.session import Session
 from modelfirst.systems.plants import CartPole, Plant
+from modelfirst.systems.simulation import Session
 
 _BENCHMARKS: dict[str, Callable[[Session], dict]] = {}
 
@@ -210,7 +210,7 @@ def _sampling_rows(session, runs: int, budget: float) -> list[dict]:
     from types import SimpleNamespace
 
     from modelfirst.diagrams.registry import get_scenario
-    from modelfirst.diagrams.scenarios.planning import arm_problem
+    from modelfirst.diagrams.worlds import arm_problem
     from modelfirst.planners.collision import DiscChecker, Obstacles
     from modelfirst.planners.sampling import PLANNERS, BoxSpace, JointSpace, plan
 
@@ -278,16 +278,14 @@ def bench_planners(session: Session) -> dict:
     arm-rrt and a mobile-base map (success rate, time, checks, length), same run."""
     from scipy.sparse.csgraph import dijkstra
 
-    from modelfirst.diagrams.scenarios.planning import GRID20_BLOCKS, GRID20_WALLS, large_map
-    from modelfirst.planners.grid import OccupancyGrid, astar
+    from modelfirst.diagrams.worlds import grid20_map, large_map
+    from modelfirst.planners.grid import astar
 
     rows = []
     cases = [
         (
             "grid-20 (20×20, inflated 2 cells)",
-            OccupancyGrid.from_shapes(
-                (2.0, 2.0), resolution=0.1, circles=GRID20_BLOCKS, polygons=GRID20_WALLS
-            ).inflate(0.2),
+            grid20_map().inflate(0.2),
             (0.25, 0.25),
             (1.75, 1.75),
             200,

@@ -8,10 +8,10 @@ import json
 import signal
 import sys
 
-from modelfirst.analysis.report import to_jsonable
-from modelfirst.diagrams.benchmarks import benchmarks
-from modelfirst.diagrams.commands import analyze_command, bench_command, hw_command, run_command
+from modelfirst.diagrams.catalog import BENCHMARKS
 from modelfirst.diagrams.registry import scenarios
+
+# Only what `--help` and `list` need is imported here: the commands import Drake when they run.
 
 
 def _number(value):
@@ -142,7 +142,7 @@ def _parser():
     faults.add_argument("--deny-arming", action="store_true", help="every pre-arm check fails")
     faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot once after S seconds")
     p_bench = sub.add_parser("bench", help="run a benchmark (medians, same-run baseline)")
-    p_bench.add_argument("name", help=f"one of: {', '.join(benchmarks())}")
+    p_bench.add_argument("name", help=f"one of: {', '.join(BENCHMARKS)}")
     p_bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_bench.add_argument("--out", metavar="DIR", help="write report.html and result.json there")
     return parser
@@ -169,13 +169,15 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "list":
+            from modelfirst.analysis.report import to_jsonable
+
             table = [
                 {
                     "name": s.name,
                     "description": s.description,
                     "parameters": dict(s.parameters),
                     "metrics": list(s.metrics),
-                    "analyze": s.loop is not None,
+                    "analyze": s.analyze,
                 }
                 for s in scenarios().values()
             ]
@@ -187,6 +189,13 @@ def main(argv=None) -> int:
             return 0
         if args.command == "simboard":
             return _simboard(args)
+        from modelfirst.diagrams.commands import (
+            analyze_command,
+            bench_command,
+            hw_command,
+            run_command,
+        )
+
         if args.command == "hw":
             with _signals_interrupt():
                 payload, _ = hw_command(

@@ -22,7 +22,7 @@ from modelfirst.analysis.report import to_jsonable, write_report
 from modelfirst.analysis.response import step_metrics
 from modelfirst.diagrams.benchmarks import get_benchmark
 from modelfirst.diagrams.registry import get_scenario, scenarios
-from modelfirst.diagrams.session import cli_session
+from modelfirst.systems.simulation import Session
 
 
 def parse_overrides(pairs) -> dict[str, str]:
@@ -34,6 +34,13 @@ def parse_overrides(pairs) -> dict[str, str]:
             raise ValueError(f"--set expects key=value; found {pair!r}")
         out[key.strip()] = value.strip()
     return out
+
+
+def cli_session(*, meshcat: bool) -> Session:
+    """A session for the command line: a progress bar on stderr, Meshcat if asked."""
+    from pydrake.geometry import Meshcat
+
+    return Session(meshcat=Meshcat() if meshcat else None, progress_stream=sys.stderr)
 
 
 def _finish(payload, out, figures=None, replay=None):
@@ -179,10 +186,9 @@ def hw_command(
     (rover, motor: zero command, then disarm; copter: LAND, never a disarm in the air);
     the .tlog is flushed message by message, so it survives an interruption.
     """
-    from modelfirst.diagrams.scenarios.hardware import BOARDS
-    from modelfirst.diagrams.session import HardwareLink
     from modelfirst.hw.bridge import BRIDGES
     from modelfirst.hw.link import load_signing_key
+    from modelfirst.hw.session import HardwareLink
 
     scenario = get_scenario(name)
     if scenario.kind != "hw":
@@ -195,7 +201,9 @@ def hw_command(
     autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
-        board, connect = start_simulated_board(BOARDS[name], autopilot, signing_key_file, faults)
+        board, connect = start_simulated_board(
+            scenario.vehicle, autopilot, signing_key_file, faults
+        )
     elif faults:
         raise ValueError("--board-fault needs the simulated board (no --connect)")
     tlog = str(Path(out) / "session.tlog") if out is not None else None
@@ -204,7 +212,7 @@ def hw_command(
     try:
         params, result = scenario.run(overrides, session=session)
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
-        _safe_stop(connect, BRIDGES[BOARDS[name]], autopilot, key, session.link)
+        _safe_stop(connect, BRIDGES[scenario.vehicle], autopilot, key, session.link)
         if board is not None:
             board.terminate()
             board.wait(timeout=10)
@@ -224,8 +232,8 @@ def hw_command(
 def analyze_command(name, pairs=(), *, out=None):
     """``modelfirst analyze``: poles, PBH ranks, margins, response and delay of a loop."""
     scenario = get_scenario(name)
-    if scenario.loop is None:
-        with_loops = [s.name for s in scenarios().values() if s.loop is not None]
+    if not scenario.analyze:
+        with_loops = [s.name for s in scenarios().values() if s.analyze]
         raise ValueError(f"scenario {name!r} defines no loop; valid: {', '.join(with_loops)}")
     params = scenario.resolve(parse_overrides(pairs))
     result, loop = analyze(scenario.loop(SimpleNamespace(**params)))

@@ -1,20 +1,25 @@
 """Named, parameterised scenarios: the unit that ``modelfirst run`` executes.
 
-A scenario is a function ``fn(p, session) -> ScenarioResult`` registered with
-its description, default parameters (``p`` is a read-only namespace of them,
-defaults overridden by ``--set key=value``), default duration and the names of
-the metrics it reports.
+A scenario is a function ``fn(p, session) -> ScenarioResult`` (``p`` is a read-only
+namespace of its parameters: the catalogue's defaults overridden by ``--set
+key=value``). Its metadata lives in :mod:`modelfirst.diagrams.catalog`; its module
+registers the function with ``@register(name)`` and is imported when the scenario
+first runs. This module imports no Drake: the CLI's ``list`` and ``--help`` use it.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType, SimpleNamespace
-from typing import Any
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
-from modelfirst.diagrams.session import Session
+from modelfirst.diagrams.catalog import SCENARIOS, Entry
+
+if TYPE_CHECKING:
+    from modelfirst.systems.simulation import Session
 
 
 @dataclass
@@ -34,14 +39,36 @@ class ScenarioResult:
 
 @dataclass(frozen=True)
 class Scenario:
-    name: str
-    description: str
-    fn: Callable[[SimpleNamespace, Session], ScenarioResult]
-    parameters: Mapping[str, Any]
-    metrics: tuple[str, ...]
-    duration: float | None = None
-    loop: Callable[[SimpleNamespace], Any] | None = None
-    kind: str = "run"  # "plan": a planning scenario (also for `modelfirst plan`, reports a path)
+    """A catalogued scenario (:class:`~modelfirst.diagrams.catalog.Entry`'s metadata) and,
+    imported on first use, the function that runs it and its loop."""
+
+    entry: Entry
+
+    name = property(lambda self: self.entry.name)
+    description = property(lambda self: self.entry.description)
+    parameters = property(lambda self: self.entry.parameters)
+    metrics = property(lambda self: self.entry.metrics)
+    kind = property(lambda self: self.entry.kind)
+    analyze = property(lambda self: self.entry.analyze)
+    vehicle = property(lambda self: self.entry.vehicle)
+
+    def _implementation(self) -> tuple[Callable, Callable | None]:
+        importlib.import_module(f"{__package__}.scenarios.{self.entry.module}")
+        if self.name not in _IMPLEMENTATIONS:
+            raise RuntimeError(
+                f"module {self.entry.module!r} does not register scenario {self.name!r}"
+            )
+        return _IMPLEMENTATIONS[self.name]
+
+    @property
+    def fn(self) -> Callable[[SimpleNamespace, Session], ScenarioResult]:
+        return self._implementation()[0]
+
+    @property
+    def loop(self) -> Callable[[SimpleNamespace], Any] | None:
+        """``loop(p)`` -> the ``LoopSpec`` / ``EstimatorSpec`` ``modelfirst analyze``
+        studies, or None."""
+        return self._implementation()[1]
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Defaults merged with ``overrides`` (strings are parsed by the default's type)."""
@@ -56,6 +83,8 @@ class Scenario:
         return params
 
     def run(self, overrides=None, *, session: Session | None = None) -> tuple[dict, ScenarioResult]:
+        from modelfirst.systems.simulation import Session
+
         params = self.resolve(overrides)
         result = self.fn(SimpleNamespace(**params), session or Session())
         missing = [m for m in self.metrics if m not in result.metrics]
@@ -64,51 +93,40 @@ class Scenario:
         return params, result
 
 
-_REGISTRY: dict[str, Scenario] = {}
+_SCENARIOS = {entry.name: Scenario(entry) for entry in sorted(SCENARIOS, key=lambda e: e.name)}
+_IMPLEMENTATIONS: dict[str, tuple[Callable, Callable | None]] = {}
 
 
-def register(
-    name: str,
-    *,
-    description: str,
-    metrics,
-    duration: float | None = None,
-    loop: Callable | None = None,
-    kind: str = "run",
-    **parameters,
-):
-    """Decorator registering ``fn(p, session)`` as scenario ``name``.
+def register(name: str, *, loop: Callable | None = None):
+    """Decorator registering ``fn(p, session)`` as the implementation of the catalogued
+    scenario ``name`` (:mod:`modelfirst.diagrams.catalog` holds its metadata).
 
-    ``loop(p)`` (optional) returns the loop that ``modelfirst analyze`` studies:
-    an ``modelfirst.analysis.loops.LoopSpec`` or an ``modelfirst.analysis.loops.EstimatorSpec``.
+    ``loop(p)`` returns the loop that ``modelfirst analyze`` studies (an
+    ``analysis.loops.LoopSpec`` or ``EstimatorSpec``); the catalog says whether there is one.
     """
+    if name not in _SCENARIOS:
+        raise ValueError(f"scenario {name!r} is not in the catalog; valid: {', '.join(_SCENARIOS)}")
+    if (loop is not None) != _SCENARIOS[name].analyze:
+        raise ValueError(f"scenario {name!r}: the catalog's analyze flag and the loop disagree")
 
     def decorate(fn):
-        if name in _REGISTRY:
+        if name in _IMPLEMENTATIONS:
             raise ValueError(f"scenario {name!r} is registered twice")
-        params = dict(parameters)
-        if duration is not None:
-            params["duration"] = float(duration)
-        _REGISTRY[name] = Scenario(
-            name, description, fn, MappingProxyType(params), tuple(metrics), duration, loop, kind
-        )
+        _IMPLEMENTATIONS[name] = (fn, loop)
         return fn
 
     return decorate
 
 
 def scenarios() -> dict[str, Scenario]:
-    """All registered scenarios by name (importing every scenario module)."""
-    import modelfirst.diagrams.scenarios  # noqa: F401  (registers on import)
-
-    return dict(sorted(_REGISTRY.items()))
+    """Every scenario by name (no scenario module is imported)."""
+    return dict(_SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
-    table = scenarios()
-    if name not in table:
-        raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(table)}")
-    return table[name]
+    if name not in _SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; valid: {', '.join(_SCENARIOS)}")
+    return _SCENARIOS[name]
 
 
 def parse_value(key: str, value: Any, default: Any) -> Any:

@@ -74,8 +74,8 @@ from modelfirst.hw.protocol import (
     velocity_setpoint,
     world_to_ned,
 )
-from modelfirst.systems._util import check_choice, check_positive
 from modelfirst.systems.plants import Multicopter
+from modelfirst.systems.validation import check_choice, check_positive
 
 
 class Phase(enum.IntEnum):

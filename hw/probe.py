@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from modelfirst.hw.bridge import LINK_STATUS_FIELDS, CommandFault, Phase
-from modelfirst.systems._util import check_positive
+from modelfirst.systems.validation import check_positive
 
 
 class WallClockProbe(LeafSystem):

@@ -57,9 +57,9 @@ from modelfirst.hw.protocol import (
     rotate_yaw,
     world_to_ned,
 )
-from modelfirst.systems._util import check_choice, check_positive
-from modelfirst.systems.estimators.kalman import rk4_step
+from modelfirst.systems.numerics import rk4_step
 from modelfirst.systems.plants import DcMotor, Multicopter, MulticopterVelocity, Unicycle
+from modelfirst.systems.validation import check_choice, check_positive
 
 HOME = (43.6045, 1.4440, 150.0)  # latitude [deg], longitude [deg], altitude MSL [m]
 EARTH_RADIUS = 6_378_137.0

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from modelfirst.systems._util import check_positive
 from modelfirst.systems.plants.planar_arm import PlanarArm
+from modelfirst.systems.validation import check_positive
 
 
 @dataclass(frozen=True, eq=False)

@@ -21,7 +21,7 @@ from ompl import base as ob
 from ompl import control as oc
 
 from modelfirst.planners.sampling import SE2Space, seed_once
-from modelfirst.systems.estimators.kalman import rk4_step
+from modelfirst.systems.numerics import rk4_step
 from modelfirst.systems.plants import Ackermann, PlantModel
 
 
@@ -203,7 +203,7 @@ def replay(model: PlantModel, result: KinodynamicResult, start, *, session):
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
-    from modelfirst.diagrams.builders import simulate_plant
+    from modelfirst.systems.simulation import simulate_plant
 
     breaks = np.concatenate([[0.0], np.cumsum(result.durations)])
     inputs = PiecewisePolynomial.ZeroOrderHold(

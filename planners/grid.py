@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from modelfirst.systems._util import check_positive, check_vector
+from modelfirst.systems.validation import check_positive, check_vector
 
 SQRT2 = float(np.sqrt(2.0))
 

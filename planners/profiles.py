@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from modelfirst.systems._util import check_positive
+from modelfirst.systems.validation import check_positive
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
 from modelfirst.planners.grid import OccupancyGrid
-from modelfirst.systems._util import check_positive
+from modelfirst.systems.validation import check_positive
 
 
 def points_free(grid: OccupancyGrid, points) -> bool:

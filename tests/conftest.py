@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from modelfirst.diagrams.session import Session
+from modelfirst.systems.simulation import Session
 
 
 @pytest.fixture

@@ -78,8 +78,8 @@ def test_cartpole_lqr_basin_is_a_real_boundary(capsys):
 
     from modelfirst.diagrams.registry import get_scenario
     from modelfirst.diagrams.scenarios.control import _cartpole_lqr, _recovers
-    from modelfirst.diagrams.session import Session
     from modelfirst.systems.controllers import StateFeedback
+    from modelfirst.systems.simulation import Session
 
     out = run_json(capsys, "run", "cartpole-lqr", "--set", "bisection_steps=6")
     width = out["metrics"]["basin_half_width_rad"]

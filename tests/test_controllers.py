@@ -8,7 +8,6 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource
 from modelfirst.analysis.design import servo_lqr
 from modelfirst.analysis.linear import linearize
 from modelfirst.analysis.response import step_metrics
-from modelfirst.diagrams.builders import feedback, simulate_plant
 from modelfirst.systems.controllers import (
     ControllerStatus,
     DiscretePid,
@@ -20,6 +19,7 @@ from modelfirst.systems.controllers import (
     StateFeedback,
 )
 from modelfirst.systems.plants import DcMotor, DiscreteMotor, LinearPlant
+from modelfirst.systems.simulation import feedback, simulate_plant
 
 
 def eval_control(block, reference, measurement):

@@ -13,17 +13,16 @@ from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 from modelfirst.analysis.design import observer_gain
 from modelfirst.analysis.linear import discretize
 from modelfirst.analysis.response import ramp_error
-from modelfirst.diagrams.builders import simulate_plant
-from modelfirst.diagrams.session import Session
 from modelfirst.systems.estimators import (
     BackwardDifference,
     DiscreteObserver,
     ExtendedKalmanFilter,
     TimeVaryingKalmanFilter,
-    rk4_step,
 )
+from modelfirst.systems.numerics import rk4_step
 from modelfirst.systems.plants import DcMotorCurrent, LinearPlant, Pendulum, Plant
 from modelfirst.systems.sensors import AddGaussianNoise, Quantizer
+from modelfirst.systems.simulation import Session, simulate_plant
 
 A = np.array([[1.0, 0.05], [-0.1, 0.95]])
 B = np.array([[0.0], [0.05]])

@@ -1,13 +1,12 @@
-"""Grid planning: A* against scipy's Dijkstra, inflation against brute force,
-replanning against fresh A*, smoothing free and feasible, errors."""
+"""Grid planning: A* against a textbook Dijkstra (tests/oracles.py), inflation against
+brute force, replanning against fresh A*, smoothing free and feasible, errors."""
 
 import itertools
 
 import numpy as np
 import pytest
-from scipy.sparse.csgraph import dijkstra
+from oracles import grid_distance
 
-from modelfirst.diagrams.benchmarks import grid_graph
 from modelfirst.planners.grid import GridReplanner, OccupancyGrid, astar, astar_cells
 from modelfirst.planners.smoothing import (
     feasibility,
@@ -30,7 +29,7 @@ def test_astar_cost_equals_dijkstra_on_seeded_random_grids(rng, connectivity):
     for _ in range(20):
         grid = random_grid(rng)
         result = astar_cells(grid, (0, 0), (39, 39), connectivity=connectivity)
-        oracle = dijkstra(grid_graph(~grid.occupied, diagonal=connectivity == 8), indices=0)[-1]
+        oracle = grid_distance(~grid.occupied, (0, 0), (39, 39), diagonal=connectivity == 8)
         if np.isinf(oracle):
             assert not result.success and result.reason == "goal unreachable"
             continue

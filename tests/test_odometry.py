@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from modelfirst.diagrams.builders import run_open_loop
 from modelfirst.systems.plants import Unicycle
 from modelfirst.systems.sensors import WheelOdometry, odometry_step
+from modelfirst.systems.simulation import run_open_loop
 
 GEOMETRY = dict(ticks_per_rev=1000, wheel_radius=0.05, track_width=0.3)
 METRES_PER_TICK = 2 * np.pi * 0.05 / 1000

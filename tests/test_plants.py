@@ -7,7 +7,6 @@ from pydrake.symbolic import Expression, Variable
 
 from modelfirst.analysis.fit import fit_circle
 from modelfirst.analysis.linear import linearize
-from modelfirst.diagrams.builders import run_open_loop
 from modelfirst.systems.plants import (
     Ackermann,
     CartPole,
@@ -26,6 +25,7 @@ from modelfirst.systems.plants import (
     Unicycle,
     UnreachableError,
 )
+from modelfirst.systems.simulation import run_open_loop
 
 CONTINUOUS = {
     "unicycle": (Unicycle(), "command", ("state", "pose", "wheel_speeds"), 3),
@@ -373,7 +373,7 @@ def test_simulated_copter_lands_without_crossing_the_ground():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-    from modelfirst.systems.controllers.mission import MakeSimulatedCopter
+    from modelfirst.systems.plants import MakeSimulatedCopter
 
     builder = DiagramBuilder()
     copter = builder.AddSystem(MakeSimulatedCopter())

@@ -1,3 +1,3 @@
-"""Scenario modules; importing this package registers every scenario."""
-
-from modelfirst.diagrams.scenarios import control, hardware, kinematics, optimal, planning  # noqa: F401
+"""Scenario modules: each registers the scenarios the catalogue assigns it
+(:mod:`modelfirst.diagrams.catalog`); the registry imports a module when one of its
+scenarios first runs."""

@@ -17,9 +17,7 @@ from modelfirst.analysis.fit import fit_first_order_step
 from modelfirst.analysis.linear import discretize, linearize, poles
 from modelfirst.analysis.loops import EstimatorSpec, LinearLoop, LoopSpec, critical_delay
 from modelfirst.analysis.response import second_order_overshoot, step_metrics
-from modelfirst.diagrams.builders import feedback, run_open_loop, simulate_plant
 from modelfirst.diagrams.registry import ScenarioResult, register
-from modelfirst.diagrams.session import Session
 from modelfirst.systems.controllers import DiscretePid, Pid, PidConfig, StateFeedback
 from modelfirst.systems.estimators import BackwardDifference, DiscreteObserver, ExtendedKalmanFilter
 from modelfirst.systems.plants import (
@@ -32,6 +30,7 @@ from modelfirst.systems.plants import (
     Plant,
 )
 from modelfirst.systems.sensors import AddGaussianNoise
+from modelfirst.systems.simulation import Session, feedback, run_open_loop, simulate_plant
 from modelfirst.systems.visualizers import MakeCartPolePainter
 
 
@@ -65,25 +64,7 @@ def _motor_p_loop(p):
     return _motor_loop_spec(p, PidConfig(kp=p.kp))
 
 
-@register(
-    "motor-p",
-    description=(
-        "Course exercise 1: P speed control of ω̇ = −aω + bu (a = 5 s⁻¹, b = 10). "
-        "Closed-loop pole −(a + b Kp): τ = 1/(a + b Kp), static error a/(a + b Kp)."
-    ),
-    metrics=(
-        "time_constant_s",
-        "time_constant_expected_s",
-        "static_error_ratio",
-        "static_error_ratio_expected",
-    ),
-    duration=1.0,
-    loop=_motor_p_loop,
-    a=5.0,
-    b=10.0,
-    kp=1.0,
-    reference=1.0,
-)
+@register("motor-p", loop=_motor_p_loop)
 def motor_p(p, session):
     logs = simulate_plant(
         DcMotor(a=p.a, b=p.b),
@@ -115,28 +96,7 @@ def _motor_pi_loop(p):
     return _motor_loop_spec(p, PidConfig(kp=p.kp, ki=_pi_gains(p)))
 
 
-@register(
-    "motor-pi",
-    description=(
-        "Course exercise 1 (PI): zero static error (Theorem 3); characteristic polynomial "
-        "s² + (a + b Kp)s + b Ki, Ki chosen for the requested damping ζ."
-    ),
-    metrics=(
-        "ki",
-        "damping_ratio",
-        "natural_frequency_rad_s",
-        "static_error_ratio",
-        "overshoot_percent",
-        "second_order_overshoot_percent",
-    ),
-    duration=1.0,
-    loop=_motor_pi_loop,
-    a=5.0,
-    b=10.0,
-    kp=1.0,
-    zeta=0.7,
-    reference=1.0,
-)
+@register("motor-pi", loop=_motor_pi_loop)
 def motor_pi(p, session):
     if p.zeta <= 0:
         raise ValueError(f"zeta must be > 0; found {p.zeta}")
@@ -187,23 +147,7 @@ def _pole_placement_loop(p):
     )
 
 
-@register(
-    "pendulum-pole-placement",
-    description=(
-        "Course exercise 2: θ̈ = θ + u is unstable (poles ±1); u = −k1θ − k2θ̇ places the θ "
-        "poles at −2, −3 (k1 = 7, k2 = 5); then all four poles with cart feedback."
-    ),
-    metrics=("k1", "k2", "open_loop_unstable_pole", "k_x", "k_x_dot", "k_theta", "k_theta_dot"),
-    duration=8.0,
-    loop=_pole_placement_loop,
-    theta_pole_1=-2.0,
-    theta_pole_2=-3.0,
-    pole_1=-1.0,
-    pole_2=-2.0,
-    pole_3=-3.0,
-    pole_4=-4.0,
-    theta0=0.1,
-)
+@register("pendulum-pole-placement", loop=_pole_placement_loop)
 def pendulum_pole_placement(p, session):
     theta_gain, full_gain = _pole_placement_gains(p)
     logs = simulate_plant(
@@ -304,21 +248,7 @@ def _pid_tuning_loop(p):
     )
 
 
-@register(
-    "pid-discrete-tuning",
-    description=(
-        "Course exercise 3: discrete PID with anti-windup on the saturated discrete motor, "
-        "gains from a grid search minimising Σ|e| with overshoot and final-error penalties; "
-        "the winner must reach 95 % in under 40 steps without overshooting 5 %."
-    ),
-    metrics=("kp", "ki", "kd", "steps_to_95_percent", "overshoot_percent", "cost"),
-    loop=_pid_tuning_loop,
-    reference=100.0,
-    steps=300,
-    kp_grid=(0.1, 0.2, 0.3, 0.5, 0.8, 1.2),
-    ki_grid=(0.0, 0.01, 0.02, 0.05, 0.1),
-    kd_grid=(0.0, 0.1, 0.5),
-)
+@register("pid-discrete-tuning", loop=_pid_tuning_loop)
 def pid_discrete_tuning(p, session):
     best, best_cost = _tune(p, session)
     v, u = _simulate_discrete_pid((best.kp, best.ki, best.kd), p, session.quiet())
@@ -355,22 +285,7 @@ def _luenberger_loop(p):
     return EstimatorSpec(Ad, Bd, C, L, p.period)
 
 
-@register(
-    "luenberger-motor",
-    description=(
-        "Course exercise 4: the two-state motor (ω, i) measured by ω only; a discrete "
-        "Luenberger observer (gain by duality) recovers the current from a wrong guess."
-    ),
-    metrics=("steps_to_converge", "final_current_error_a", "observer_pole_1", "observer_pole_2"),
-    loop=_luenberger_loop,
-    period=1.0 / 64.0,
-    voltage=6.0,
-    steps=200,
-    observer_pole_1=0.5,
-    observer_pole_2=0.6,
-    omega0=0.5,
-    current0=1.0,
-)
+@register("luenberger-motor", loop=_luenberger_loop)
 def luenberger_motor(p, session):
     motor, Ad, Bd, C, L = _motor_observer(p)
     observer = DiscreteObserver(Ad, Bd, C, L, period=p.period)
@@ -448,23 +363,7 @@ def _recovers(cart_pole, controller, delta, p, session, painter=None):
     return bool(abs(x[-1, 1] - np.pi) < 0.05 and abs(x[-1, 3]) < 0.1), logs
 
 
-@register(
-    "cartpole-lqr",
-    description=(
-        "Challenge ★★ (1): LQR designed on the linearised cart-pole, applied to the nonlinear "
-        "plant with |u| ≤ u_max; the largest initial angle it recovers, by bisection."
-    ),
-    metrics=("basin_half_width_rad", "k_x", "k_theta", "k_x_dot", "k_theta_dot"),
-    duration=10.0,
-    loop=_cartpole_loop,
-    u_max=10.0,
-    q_x=1.0,
-    q_theta=1.0,
-    q_x_dot=1.0,
-    q_theta_dot=1.0,
-    r=1.0,
-    bisection_steps=10,
-)
+@register("cartpole-lqr", loop=_cartpole_loop)
 def cartpole_lqr(p, session):
     cart_pole, eq, K = _cartpole_lqr(p)
     controller = lambda: StateFeedback(K, x_ref=eq.x, u_max=p.u_max)  # noqa: E731
@@ -510,9 +409,6 @@ def cartpole_lqr(p, session):
 
 
 # The discrete LQR of the upright pendulum shared by pendulum-kalman and delay-instability.
-PENDULUM_LQR = dict(period=1.0 / 128.0, q_theta=10.0, q_theta_dot=1.0, r=0.1)
-
-
 def _pendulum_design(p):
     pendulum = Pendulum()
     eq = pendulum.upright()
@@ -567,30 +463,7 @@ def _pendulum_run(p, session, estimator, seed):
     )
 
 
-@register(
-    "pendulum-kalman",
-    description=(
-        "Challenge ★★ (2): only the angle is measured (σ = 0.01 rad). Discrete LQR on an "
-        "extended Kalman filter's estimate vs on a raw numerical derivative of the angle."
-    ),
-    metrics=(
-        "rms_angle_error_kalman_rad",
-        "rms_angle_error_derivative_rad",
-        "rms_control_kalman",
-        "rms_control_derivative",
-        "rms_velocity_error_kalman",
-        "rms_velocity_error_derivative",
-        "nis_mean",
-    ),
-    duration=5.0,
-    loop=_pendulum_loop,
-    sigma=0.01,
-    theta0=0.1,
-    u_max=30.0,
-    process_noise=1e-4,
-    seed=0,
-    **PENDULUM_LQR,
-)
+@register("pendulum-kalman", loop=_pendulum_loop)
 def pendulum_kalman(p, session):
     pendulum, eq, *_ = _pendulum_design(p)
     ekf = ExtendedKalmanFilter(
@@ -678,20 +551,7 @@ def _unstable_with_delay(p, steps, session):
     return bool(last > second), (t, x)
 
 
-@register(
-    "delay-instability",
-    description=(
-        "Challenge ★★ (3): discrete LQR on the pendulum with a measurement delay. The delay "
-        "adds d copies of the state; the critical delay from the poles vs from simulation "
-        "with Drake's DiscreteTimeDelay in the loop."
-    ),
-    metrics=("critical_delay_s", "critical_delay_steps", "critical_delay_sim_s", "period_s"),
-    duration=6.0,
-    loop=_delay_loop,
-    theta0=0.02,
-    max_steps=60,
-    **PENDULUM_LQR,
-)
+@register("delay-instability", loop=_delay_loop)
 def delay_instability(p, session):
     loop = LinearLoop.from_spec(_delay_loop(p))
     d_crit, radii = critical_delay(loop, p.max_steps)

@@ -16,9 +16,9 @@ from modelfirst.hw.bridge import CopterBridge, MotorBridge, RoverBridge
 from modelfirst.hw.link import MavlinkLink
 from modelfirst.hw.probe import LinkMonitor, WallClockProbe, jitter_stats
 from modelfirst.systems.controllers import DiscretePid, PidConfig
-from modelfirst.systems.controllers.mission import MakeSimulatedCopter, VelocityMission
+from modelfirst.systems.controllers.mission import VelocityMission
 from modelfirst.systems.controllers.waypoints import WaypointFollower
-from modelfirst.systems.plants import DcMotor, Plant, Unicycle
+from modelfirst.systems.plants import DcMotor, MakeSimulatedCopter, Plant, Unicycle
 
 TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it; the probe's period
 """Sessions are paced tick by tick (``Session.simulate(realtime=TICK)``). Off the grid,
@@ -73,18 +73,7 @@ class _Vehicle:
         figures["Timing histogram"] = fig
 
 
-@register(
-    "rover-square",
-    description=(
-        "Drive a square with the waypoint follower: on the Unicycle plant with `run`, or "
-        "through the rover bridge with `modelfirst hw rover-square` (the same ports)."
-    ),
-    metrics=("corners_reached", "max_corner_error_m", "distance_m"),
-    kind="hw",
-    duration=16.0,
-    side=1.0,
-    v_max=0.3,
-)
+@register("rover-square")
 def rover_square(p, session):
     corners = np.array([[p.side, 0.0], [p.side, p.side], [0.0, p.side], [0.0, 0.0]])
     follower = WaypointFollower(corners, v_max=p.v_max, period=TICK)
@@ -164,18 +153,7 @@ def _motor_step(p, session, level, controller=None):
     return log.sample_times(), log.data()[0], lambda *out: vehicle.report(context, *out)
 
 
-@register(
-    "motor-identify",
-    description=(
-        "Step the motor (board) and fit a first-order-plus-delay model — gain, time constant, "
-        "delay — from the logged speed (Smith's two-point method)."
-    ),
-    metrics=("gain", "time_constant_s", "delay_s"),
-    kind="hw",
-    duration=3.5,
-    voltage=6.0,
-    step_time=1.5,  # after the bridge has armed the board (about 1 s)
-)
+@register("motor-identify")
 def motor_identify(p, session):
     t, omega, report = _motor_step(p, session, p.voltage)
     model = _analysed(
@@ -206,22 +184,7 @@ def motor_identify(p, session):
     return ScenarioResult(metrics, figures, arrays=arrays)
 
 
-@register(
-    "motor-speed-control",
-    description=(
-        "A PI speed loop designed from the identified model (IMC tuning: Kp = τ/(K(λ + θ)), "
-        "Ki = Kp/τ) at 100 Hz, against the motor (board)."
-    ),
-    metrics=("kp", "ki", "overshoot_percent", "settling_time_s", "static_error_ratio"),
-    kind="hw",
-    duration=4.0,
-    reference=10.0,
-    step_time=1.5,
-    gain=2.0,
-    time_constant=0.2,
-    delay=0.03,
-    closed_loop_time_constant=0.1,
-)
+@register("motor-speed-control")
 def motor_speed_control(p, session):
     kp = p.time_constant / (p.gain * (p.closed_loop_time_constant + p.delay))
     ki = kp / p.time_constant
@@ -263,27 +226,7 @@ def _copter_legs(speed, leg):
     ]
 
 
-@register(
-    "copter-velocity",
-    description=(
-        "Take off, fly a velocity pattern (a square, up and down, a yaw turn), land: on the "
-        "MulticopterVelocity plant with `run`, or through the copter bridge (ArduPilot GUIDED "
-        "or PX4 OFFBOARD: `--set autopilot=px4`) with `modelfirst hw copter-velocity`."
-    ),
-    metrics=(
-        "max_altitude_m",
-        "velocity_error_rms",
-        "square_closure_m",
-        "yaw_turn_rad",
-        "final_altitude_m",
-    ),
-    kind="hw",
-    duration=34.0,
-    autopilot="ardupilot",
-    altitude=2.0,
-    speed=1.0,
-    leg=3.0,
-)
+@register("copter-velocity")
 def copter_velocity(p, session):
     legs = _copter_legs(p.speed, p.leg)
     builder = DiagramBuilder()
@@ -342,12 +285,3 @@ def copter_velocity(p, session):
     arrays = {"t": t, "state": x, "command": command, "land": land}
     vehicle.report(context, metrics, figures, arrays)
     return ScenarioResult(metrics, figures, arrays=arrays)
-
-
-BOARDS = {
-    "rover-square": "rover",
-    "copter-velocity": "copter",
-    "motor-identify": "motor",
-    "motor-speed-control": "motor",
-}
-"""The simulated board (``modelfirst simboard --vehicle``) a rehearsal starts."""

@@ -8,7 +8,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 
 from modelfirst.analysis.fit import fit_circle, fit_first_order_step
-from modelfirst.diagrams.builders import LOG_PERIOD, run_open_loop
 from modelfirst.diagrams.registry import ScenarioResult, register
 from modelfirst.planners.profiles import TrapezoidalProfile
 from modelfirst.systems.plants import (
@@ -20,6 +19,7 @@ from modelfirst.systems.plants import (
     UnreachableError,
 )
 from modelfirst.systems.sensors import WheelOdometry, odometry_step
+from modelfirst.systems.simulation import LOG_PERIOD, run_open_loop
 from modelfirst.systems.visualizers import (
     MakeArmPainter,
     MakeMobileBasePainter,
@@ -40,27 +40,7 @@ def _xy_figure(title, curves, *, equal=True):
     return fig
 
 
-@register(
-    "diffdrive-circle",
-    description=(
-        "Differential drive with wheel-motor lag on a constant (v, ω): the circle of "
-        "radius v/ω, with quantising encoders and exact-arc odometry riding along."
-    ),
-    metrics=(
-        "radius_m",
-        "expected_radius_m",
-        "closure_error_m",
-        "odometry_position_error_m",
-        "odometry_heading_error_rad",
-    ),
-    v=0.3,
-    omega=0.6,
-    laps=1.0,
-    wheel_radius=0.033,
-    track_width=0.16,
-    motor_time_constant=0.05,
-    ticks_per_rev=1024,
-)
+@register("diffdrive-circle")
 def diffdrive_circle(p, session):
     robot = Unicycle(
         wheel_radius=p.wheel_radius,
@@ -128,22 +108,7 @@ def diffdrive_circle(p, session):
     return ScenarioResult(metrics, {"Path": fig_path, "Wheel speeds": fig_w})
 
 
-@register(
-    "odometry-uncertainty",
-    description=(
-        "Course exercise 1: 500 runs of 'straight 2 m' with a random ±2 % error on each "
-        "wheel at every step; lateral spread grows much faster than longitudinal."
-    ),
-    metrics=("lateral_std_m", "longitudinal_std_m", "lateral_to_longitudinal_ratio"),
-    runs=500,
-    distance=2.0,
-    step=0.05,
-    wheel_error=0.02,
-    wheel_radius=0.033,
-    track_width=0.16,
-    ticks_per_rev=1024,
-    seed=0,
-)
+@register("odometry-uncertainty")
 def odometry_uncertainty(p, session):
     rng = np.random.default_rng(p.seed)
     ticks = p.step / (2 * np.pi * p.wheel_radius) * p.ticks_per_rev
@@ -190,25 +155,7 @@ def _simulate_profile(profile: TrapezoidalProfile, session):
     return log.sample_times(), log.data(), float(peak)
 
 
-@register(
-    "trapezoid-profile",
-    description=(
-        "Course exercise 2: trapezoidal velocity profile (accelerate, cruise, decelerate, "
-        "stop exactly) and the triangular case, from a Drake TrajectorySource."
-    ),
-    metrics=(
-        "final_position_m",
-        "peak_velocity_m_s",
-        "duration_s",
-        "triangular_final_position_m",
-        "triangular_peak_velocity_m_s",
-        "triangular_duration_s",
-    ),
-    distance=1.0,
-    short_distance=0.2,
-    v_max=0.5,
-    a_max=1.0,
-)
+@register("trapezoid-profile")
 def trapezoid_profile(p, session):
     metrics, fig = {}, plt.figure(figsize=(7, 4))
     ax_pos, ax_vel = fig.subplots(2, 1, sharex=True)
@@ -229,18 +176,7 @@ def trapezoid_profile(p, session):
     return ScenarioResult(metrics, {"Velocity profiles": fig})
 
 
-@register(
-    "ackermann-min-radius",
-    description=(
-        "Course challenge ★ (3): car at full lock (the request exceeds φ_max and is "
-        "saturated); minimum turning radius from the simulated circle and from L/tan φ_max."
-    ),
-    metrics=("min_turning_radius_m", "min_turning_radius_formula_m"),
-    wheelbase=0.3,
-    steering_max_deg=30.0,
-    requested_steering_deg=45.0,
-    v=0.5,
-)
+@register("ackermann-min-radius")
 def ackermann_min_radius(p, session):
     car = Ackermann(wheelbase=p.wheelbase, steering_max=np.deg2rad(p.steering_max_deg))
     radius = car.min_turning_radius
@@ -264,27 +200,7 @@ def ackermann_min_radius(p, session):
     )
 
 
-@register(
-    "arm-kinematics",
-    description=(
-        "2-link planar arm: FK∘IK on random reachable targets (both elbows), Jacobian "
-        "vs finite differences, MultibodyPlant FK agreement, unreachable target rejected, "
-        "and a Meshcat move from the elbow-down to the elbow-up solution."
-    ),
-    metrics=(
-        "max_fk_ik_error_m",
-        "max_jacobian_error",
-        "multibody_fk_error_m",
-        "reach_min_m",
-        "reach_max_m",
-        "unreachable_rejected",
-    ),
-    duration=2.0,
-    link1=1.0,
-    link2=0.8,
-    targets=200,
-    seed=0,
-)
+@register("arm-kinematics")
 def arm_kinematics(p, session):
     arm = PlanarArm(link_lengths=(p.link1, p.link2))
     rng = np.random.default_rng(p.seed)
@@ -357,18 +273,7 @@ def arm_kinematics(p, session):
     )
 
 
-@register(
-    "motor-step",
-    description=(
-        "Open-loop voltage step on the first-order motor ω̇ = −aω + bu; time constant and "
-        "static gain identified from the response (63 % crossing) against 1/a and b/a."
-    ),
-    metrics=("time_constant_s", "time_constant_expected_s", "static_gain", "static_gain_expected"),
-    duration=2.0,
-    a=5.0,
-    b=10.0,
-    voltage=1.0,
-)
+@register("motor-step")
 def motor_step(p, session):
     motor = DcMotor(a=p.a, b=p.b)
     logs = run_open_loop(motor, [p.voltage], p.duration, session=session)

@@ -7,14 +7,15 @@ import numpy as np
 
 from modelfirst.analysis.design import lqr
 from modelfirst.analysis.linear import discretize, linearize
-from modelfirst.diagrams.builders import feedback, simulate_plant
 from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.diagrams.worlds import grid20_map, grid20_trajectory
 from modelfirst.systems.controllers import StateFeedback
 from modelfirst.systems.controllers.bang_bang import BangBang
 from modelfirst.systems.controllers.ltv_mpc import UnicycleTrackingMpc
 from modelfirst.systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
 from modelfirst.systems.controllers.swing_up import EnergySwingUp, SwingUpMode
 from modelfirst.systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant, Unicycle
+from modelfirst.systems.simulation import feedback, simulate_plant
 from modelfirst.systems.visualizers import (
     MakeCartPolePainter,
     MakeMobileBasePainter,
@@ -34,18 +35,7 @@ def _time_to_origin(t, x, tolerance):
     return float(t[outside[-1] + 1]) if outside.size else 0.0
 
 
-@register(
-    "bang-bang",
-    description=(
-        "Challenge ★★★ (1): ẍ = u, |u| ≤ 1 from (x₀, 0) to the origin. Bang-bang on the "
-        "switching curve x = −½ẋ|ẋ| (one switch, time 2√x₀) vs a saturated LQR."
-    ),
-    metrics=("time_to_origin_s", "time_optimal_s", "lqr_time_to_origin_s", "switches"),
-    duration=12.0,
-    x0=3.0,
-    u_max=1.0,
-    tolerance=1e-2,
-)
+@register("bang-bang")
 def bang_bang(p, session):
     plant = DoubleIntegrator()
     controller = BangBang(u_max=p.u_max)
@@ -129,37 +119,13 @@ def _swing_up(model, p, session, x0, painter):
     return ScenarioResult(metrics, {"Swing-up and catch": fig})
 
 
-SWING_PARAMETERS = dict(duration=20.0, gain=1.0, r=1.0, theta0=0.05)
-
-
-@register(
-    "pendulum-swingup",
-    description=(
-        "Challenge ★★★ (3): a pendulum with a torque too weak to lift it (u_max < m g l) "
-        "pumps energy, u = sat(k (E_top − E) θ̇), then an LQR catches it near the top "
-        "(hysteresis 0.3 / 0.6 rad)."
-    ),
-    metrics=("time_to_balance_s", "max_abs_u", "mode_switches"),
-    u_max=3.0,
-    q=(10.0, 1.0),
-    **SWING_PARAMETERS,
-)
+@register("pendulum-swingup")
 def pendulum_swingup(p, session):
     model = Pendulum()
     return _swing_up(model, p, session, [p.theta0, 0.0], lambda m: MakePendulumPainter(m, model))
 
 
-@register(
-    "cartpole-swingup",
-    description=(
-        "Challenge ★★★ (3): the cart-pole swung up by the course's energy law on the cart "
-        "acceleration, a = k (E − E_top) θ̇ cos θ (partial feedback linearisation), then LQR."
-    ),
-    metrics=("time_to_balance_s", "max_abs_u", "mode_switches"),
-    u_max=20.0,
-    q=(10.0, 10.0, 1.0, 1.0),
-    **SWING_PARAMETERS,
-)
+@register("cartpole-swingup")
 def cartpole_swingup(p, session):
     model = CartPole()
     return _swing_up(
@@ -230,47 +196,14 @@ def _mpc_run(model, p, session, x0, painter):
     return ScenarioResult(metrics, {"Constrained MPC on the nonlinear plant": fig})
 
 
-MPC_PARAMETERS = dict(duration=6.0, period=1.0 / 64.0, horizon=30, r=0.1, solver="osqp")
-
-
-@register(
-    "cartpole-mpc",
-    description=(
-        "Constrained linear MPC (|u| ≤ u_max, |x| ≤ x_max soft, Riccati terminal cost, persistent "
-        "OSQP workspace) on the nonlinear cart-pole, started near the track limit."
-    ),
-    metrics=(
-        "max_abs_u",
-        "max_abs_x",
-        "final_angle_error_rad",
-        "solve_time_median_ms",
-        "steps_fallback",
-    ),
-    u_max=10.0,
-    x_max=1.0,
-    q=(10.0, 10.0, 1.0, 1.0),
-    x0=0.6,
-    v0=1.5,
-    theta0=0.3,
-    **MPC_PARAMETERS,
-)
+@register("cartpole-mpc")
 def cartpole_mpc(p, session):
     model = CartPole()
     x0 = [p.x0, np.pi + p.theta0, p.v0, 0.0]  # heading for the track limit
     return _mpc_run(model, p, session, x0, lambda m: MakeCartPolePainter(m, model))
 
 
-@register(
-    "pendulum-mpc",
-    description="Constrained linear MPC for the torque-limited pendulum near the top.",
-    metrics=("max_abs_u", "final_angle_error_rad", "solve_time_median_ms", "steps_fallback"),
-    u_max=5.0,
-    x_max=np.inf,
-    q=(10.0, 1.0),
-    x0=0.0,
-    theta0=0.4,
-    **MPC_PARAMETERS,
-)
+@register("pendulum-mpc")
 def pendulum_mpc(p, session):
     model = Pendulum()
     return _mpc_run(
@@ -278,32 +211,7 @@ def pendulum_mpc(p, session):
     )
 
 
-@register(
-    "mpc-solvers",
-    description=(
-        "Challenge ★★★ (2): the pendulum MPC as a QP in the input sequence (|u| ≤ u_max), "
-        "solved along a closed-loop run by our FISTA (accelerated projected gradient) and "
-        "our ADMM, against OSQP and an exact interior-point solve: error, iterations, time "
-        "per step against the 20 ms budget."
-    ),
-    metrics=(
-        "fista_max_u_error",
-        "admm_max_u_error",
-        "osqp_max_u_error",
-        "fista_median_ms",
-        "admm_median_ms",
-        "osqp_median_ms",
-        "steps_over_budget",
-    ),
-    steps=200,
-    horizon=30,
-    period=1.0 / 64.0,
-    u_max=5.0,
-    theta0=0.4,
-    budget_ms=20.0,
-    r=0.1,
-    q=(10.0, 1.0),
-)
+@register("mpc-solvers")
 def mpc_solvers(p, session):
     model = Pendulum()
     eq = model.upright()
@@ -359,32 +267,8 @@ def mpc_solvers(p, session):
     return ScenarioResult(metrics, {"Solvers along the closed loop": fig})
 
 
-@register(
-    "robot-mpc",
-    description=(
-        "LTV MPC for the differential-drive robot tracking the grid-20 plan (A*, string "
-        "pulling, arcs, timing): linearised along the reference each step, with limits on "
-        "v, ω and their accelerations; started off the path."
-    ),
-    metrics=(
-        "max_tracking_error_m",
-        "rms_tracking_error_m",
-        "max_abs_v",
-        "max_abs_omega",
-        "steps_fallback",
-    ),
-    horizon=20,
-    period=1.0 / 32.0,
-    v_max=0.6,
-    omega_max=2.5,
-    a_max=1.5,
-    alpha_max=6.0,
-    offset_y=0.05,
-    offset_theta=0.2,
-)
+@register("robot-mpc")
 def robot_mpc(p, session):
-    from modelfirst.diagrams.scenarios.planning import grid20_map, grid20_trajectory
-
     trajectory = grid20_trajectory()
     if session.meshcat is not None:
         grid = grid20_map()
@@ -404,17 +288,13 @@ def robot_mpc(p, session):
     start = trajectory.value(0.0).ravel() + np.array([0.0, p.offset_y, p.offset_theta])
     duration = trajectory.end_time() + 1.0
 
-    def drive(builder, plant):
-        block = builder.AddSystem(controller)
-        builder.Connect(plant.GetOutputPort("pose"), block.GetInputPort("pose"))
-        builder.Connect(block.GetOutputPort("command"), plant.get_input_port())
-        return {"command": block.GetOutputPort("command"), "status": block.GetOutputPort("status")}
-
     logs = simulate_plant(
         Unicycle(),
         duration,
         session=session,
-        drive=drive,
+        drive=feedback(
+            controller, measured="pose", controller_input="pose", logged_outputs=("status",)
+        ),
         x0=start,
         logged=("pose",),
         painter=lambda m: MakeMobileBasePainter(m, radius=0.15),

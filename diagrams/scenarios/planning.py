@@ -9,7 +9,8 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from modelfirst.diagrams.registry import ScenarioResult, register
-from modelfirst.planners.collision import ArmChecker, DiscChecker, Obstacles
+from modelfirst.diagrams.worlds import ARM_OBSTACLES, arm_problem, grid20_map, large_map
+from modelfirst.planners.collision import DiscChecker, Obstacles
 from modelfirst.planners.curves import (
     CarSpace,
     ackermann_limits,
@@ -26,7 +27,7 @@ from modelfirst.planners.smoothing import (
     string_pull,
     time_parameterize,
 )
-from modelfirst.systems.plants import Ackermann, PlanarArm
+from modelfirst.systems.plants import Ackermann
 from modelfirst.systems.visualizers import (
     MakeArmPainter,
     MakeMobileBasePainter,
@@ -35,24 +36,6 @@ from modelfirst.systems.visualizers import (
     paint_path,
     set_top_view,
 )
-
-# The exercise's map: 2 m × 2 m, two walls and a block (x, y corners in metres).
-GRID20_WALLS = (
-    [(0.5, 0.0), (0.7, 0.0), (0.7, 1.2), (0.5, 1.2)],
-    [(1.2, 0.8), (1.4, 0.8), (1.4, 2.0), (1.2, 2.0)],
-)
-GRID20_BLOCKS = ((1.0, 0.25, 0.08),)
-
-
-def random_circles(rng, count, size, radius_range):
-    """``count`` circles (x, y, r) uniformly on a ``size`` × ``size`` [m] square."""
-    return np.column_stack(
-        [
-            rng.uniform(0, size, count),
-            rng.uniform(0, size, count),
-            rng.uniform(*radius_range, count),
-        ]
-    )
 
 
 def plan_on_grid(grid: OccupancyGrid, p, session):
@@ -149,116 +132,22 @@ def _replay(session, grid, samples, timed):
     replay_poses(session, timed.trajectory, bounds, path_xy=samples)
 
 
-PLAN_PARAMETERS = dict(
-    connectivity=8,
-    corner_radius=0.3,
-    v_max=0.5,
-    a_max=1.0,
-    omega_max=2.0,
-    car_min_radius=0.3 / np.tan(np.pi / 6),
-)
-
-
-@register(
-    "grid-20",
-    description=(
-        "Course exercise 3: 20×20 grid of 10 cm cells, robot radius 15 cm + 5 cm margin "
-        "(2-cell inflation), A* 8-connected with the octile heuristic, string pulling, "
-        "arcs, feasibility for a unicycle and a car, timed trajectory."
-    ),
-    metrics=("path_cost_m", "expansions", "inflation_cells", "smoothed_length_m", "duration_s"),
-    kind="plan",
-    robot_radius=0.15,
-    margin=0.05,
-    start_x=0.25,
-    start_y=0.25,
-    goal_x=1.75,
-    goal_y=1.75,
-    **PLAN_PARAMETERS,
-)
+@register("grid-20")
 def grid_20(p, session):
     return plan_on_grid(grid20_map(), p, session)
 
 
-def grid20_map() -> OccupancyGrid:
-    return OccupancyGrid.from_shapes(
-        (2.0, 2.0), resolution=0.1, circles=GRID20_BLOCKS, polygons=GRID20_WALLS
-    )
-
-
-def grid20_trajectory(v_max=0.5, a_max=1.0, omega_max=2.0):
-    """The exercise's timed path (x, y, θ)(t): the reference of ``robot-mpc``."""
-    inflated = grid20_map().inflate(0.2)
-    raw = astar(inflated, (0.25, 0.25), (1.75, 1.75))
-    smooth = fillet(inflated, string_pull(inflated, raw.points), 0.3)
-    return time_parameterize(smooth, v_max=v_max, a_max=a_max, omega_max=omega_max).trajectory
-
-
-@register(
-    "grid-large",
-    description=(
-        "A 1000×1000 map (100 m at 10 cm) of seeded random circular obstacles: the same "
-        "pipeline at scale (see `modelfirst bench planners` for A* against scipy)."
-    ),
-    metrics=("path_cost_m", "expansions", "inflation_cells", "smoothed_length_m", "duration_s"),
-    kind="plan",
-    obstacles=400,
-    seed=0,
-    robot_radius=0.25,
-    margin=0.05,
-    start_x=1.0,
-    start_y=1.0,
-    goal_x=99.0,
-    goal_y=99.0,
-    **PLAN_PARAMETERS,
-)
+@register("grid-large")
 def grid_large(p, session):
     return plan_on_grid(
         large_map(p.obstacles, p.seed, (p.start_x, p.start_y), (p.goal_x, p.goal_y)), p, session
     )
 
 
-def large_map(obstacles: int, seed: int, start, goal, *, size=100.0, resolution=0.1):
-    """The grid-large map: circles of radius 0.5–2.5 m, none within 3 m of start or goal."""
-    rng = np.random.default_rng(seed)
-    circles = random_circles(rng, obstacles, size, (0.5, 2.5))
-    clear = np.ones(len(circles), bool)
-    for point in (start, goal):
-        clear &= np.hypot(circles[:, 0] - point[0], circles[:, 1] - point[1]) > circles[:, 2] + 3.0
-    return OccupancyGrid.from_shapes((size, size), resolution=resolution, circles=circles[clear])
-
-
 # --- challenge ★ (1): RRT in the configuration space of the 2-link arm -------------
 
-ARM_OBSTACLES = ((1.2, 0.6, 0.2), (-0.6, 1.0, 0.25), (0.2, -1.2, 0.3))
 
-
-def arm_problem(p):
-    arm = PlanarArm(link_lengths=(p.link1, p.link2))
-    checker = ArmChecker(arm, Obstacles(circles=ARM_OBSTACLES), half_width=p.half_width)
-    return arm, checker
-
-
-@register(
-    "arm-rrt",
-    description=(
-        "Challenge ★ (1): a 2-link arm planned in its C-space SO(2)² (angles wrap) with "
-        "OMPL; exact motion validation, simplification, densified re-check; the C-space "
-        "with the tree and the path, 10 poses in the workspace, a Meshcat animation."
-    ),
-    metrics=("path_length_rad", "collision_checks", "colliding_states_in_densified_path"),
-    kind="plan",
-    planner="rrtconnect",
-    link1=1.0,
-    link2=0.8,
-    half_width=0.03,
-    start_q1=0.0,
-    start_q2=-0.5,
-    goal_q1=0.5,
-    goal_q2=1.5,
-    max_time=1.0,
-    seed=0,
-)
+@register("arm-rrt")
 def arm_rrt(p, session):
     arm, checker = arm_problem(p)
     result = plan(
@@ -345,19 +234,6 @@ CAR_OBSTACLES = dict(
     circles=[(5.0, 5.0, 1.5), (2.0, 7.0, 1.0)],
     polygons=[[(6.0, 1.0), (8.5, 1.0), (8.5, 3.5)]],
 )
-CAR_PARAMETERS = dict(
-    wheelbase=0.3,
-    steering_max_deg=30.0,
-    car_radius=0.2,
-    start_x=1.0,
-    start_y=1.0,
-    start_theta=0.0,
-    goal_x=9.0,
-    goal_y=9.0,
-    goal_theta=np.pi / 2,
-    max_time=1.0,
-    seed=0,
-)
 
 
 def _car(p):
@@ -438,55 +314,17 @@ def _car_curve(p, session, reverse):
     )
 
 
-@register(
-    "car-dubins",
-    description=(
-        "Challenge ★ (2): the Ackermann car (L = 0.3 m, φ_max = 30°) planned with Dubins "
-        "curves (forward only) around obstacles."
-    ),
-    metrics=("path_length_m", "free_space_length_m", "colliding_states_in_densified_path"),
-    kind="plan",
-    **CAR_PARAMETERS,
-)
+@register("car-dubins")
 def car_dubins(p, session):
     return _car_curve(p, session, reverse=False)
 
 
-@register(
-    "car-reeds-shepp",
-    description="Challenge ★ (2): the same car allowed to reverse: Reeds–Shepp curves, RRT*.",
-    metrics=(
-        "path_length_m",
-        "free_space_length_m",
-        "colliding_states_in_densified_path",
-        "reverse_fraction",
-    ),
-    kind="plan",
-    **CAR_PARAMETERS,
-)
+@register("car-reeds-shepp")
 def car_reeds_shepp(p, session):
     return _car_curve(p, session, reverse=True)
 
 
-@register(
-    "car-kinodynamic",
-    description=(
-        "Kinodynamic RRT for the Ackermann car: OMPL control planning with our plant's "
-        "dynamics as the propagator and (v, φ) limits as the control space; the controls "
-        "are re-simulated on the Drake plant and checked."
-    ),
-    metrics=(
-        "success",
-        "replay_error_m",
-        "max_abs_steering_rad",
-        "colliding_states_in_replay",
-        "goal_error_m",
-    ),
-    kind="plan",
-    v_max=1.0,
-    goal_tolerance=0.3,
-    **(CAR_PARAMETERS | {"max_time": 30.0, "goal_x": 8.5, "goal_y": 5.0, "goal_theta": np.pi / 2}),
-)
+@register("car-kinodynamic")
 def car_kinodynamic(p, session):
     car, checker, start, goal = _car(p)
     low, high = ackermann_limits(car, p.v_max, reverse=False)

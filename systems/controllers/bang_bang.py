@@ -8,7 +8,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from modelfirst.systems._util import check_positive, is_float_array
+from modelfirst.systems.numerics import is_float_array
+from modelfirst.systems.validation import check_positive
 
 
 class BangBangMode(enum.IntEnum):

@@ -26,8 +26,8 @@ import scipy.sparse as sp
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems._util import as_matrix, check_positive
 from modelfirst.systems.controllers.mpc import MpcStatus
+from modelfirst.systems.validation import as_matrix, check_positive
 
 
 class UnicycleTrackingMpc(LeafSystem):

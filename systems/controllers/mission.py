@@ -1,9 +1,9 @@
-"""A velocity mission for a multicopter, and the autopilot's LAND mode as a block.
+"""A velocity mission for a multicopter.
 
 Both talk to a vehicle with the ``MulticopterVelocity`` ports (``command``
 (v_x, v_y, v_z [m/s] world frame, ψ̇ [rad/s]) in, ``state`` (x, y, z, v, φ, θ, ψ)
-out) plus ``land``: the simulated plant (:func:`MakeSimulatedCopter`) or the
-``CopterBridge``.
+out) plus ``land``: the simulated vehicle
+(:func:`modelfirst.systems.plants.MakeSimulatedCopter`) or the ``CopterBridge``.
 """
 
 from __future__ import annotations
@@ -12,10 +12,9 @@ import enum
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
-from modelfirst.systems._util import check_positive
-from modelfirst.systems.plants import MulticopterVelocity, Plant
+from modelfirst.systems.validation import check_positive
 
 
 class MissionPhase(enum.IntEnum):
@@ -93,54 +92,3 @@ class VelocityMission(LeafSystem):
     def _calc_land(self, context, output):
         phase, _ = context.get_abstract_state(self._phase).get_value()
         output.SetFromVector([float(phase == MissionPhase.LAND)])
-
-
-class LandMode(LeafSystem):
-    """The autopilot's LAND mode in front of a simulated copter.
-
-    .. pydrake_system::
-
-        name: LandMode
-        input_ports:
-        - command
-        - land
-        - state
-        output_ports:
-        - command
-
-    Passes ``command`` through until ``land`` > 0.5, then descends at
-    ``min(speed, z / flare_time)`` [m/s] with no horizontal motion. The plant has
-    no ground: near it the descent slows so that z reaches 0 without crossing it,
-    which holds while the flare loop (z → v_z,ref → v_z, gains 1/flare_time and
-    K_z) is overdamped: ``flare_time ≥ 4 / K_z`` (4/3 s for the default K_z = 3 /s).
-    """
-
-    def __init__(self, *, speed=0.5, flare_time=2.0):
-        super().__init__()
-        self.speed = check_positive("speed", speed)
-        self.flare_time = check_positive("flare_time", flare_time)
-        self._command = self.DeclareVectorInputPort("command", 4)
-        self._land = self.DeclareVectorInputPort("land", 1)
-        self._state = self.DeclareVectorInputPort("state", 9)
-        self.DeclareVectorOutputPort("command", 4, self._calc)
-
-    def _calc(self, context, output):
-        if self._land.Eval(context)[0] <= 0.5:
-            output.SetFromVector(self._command.Eval(context))
-            return
-        z = max(float(self._state.Eval(context)[2]), 0.0)
-        output.SetFromVector([0.0, 0.0, -min(self.speed, z / self.flare_time), 0.0])
-
-
-def MakeSimulatedCopter(model: MulticopterVelocity | None = None, *, land_speed=0.5) -> Diagram:
-    """A Diagram with the ``CopterBridge``'s ports (``command``, ``land`` in; ``state``
-    out): :class:`LandMode` in front of ``Plant(MulticopterVelocity)``."""
-    builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("copter", Plant(model or MulticopterVelocity()))
-    land = builder.AddNamedSystem("land_mode", LandMode(speed=land_speed))
-    builder.Connect(land.get_output_port(), plant.get_input_port())
-    builder.Connect(plant.GetOutputPort("state"), land.GetInputPort("state"))
-    builder.ExportInput(land.GetInputPort("command"), "command")
-    builder.ExportInput(land.GetInputPort("land"), "land")
-    builder.ExportOutput(plant.GetOutputPort("state"), "state")
-    return builder.Build()

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems._util import as_matrix, check_choice, check_positive, state_space
+from modelfirst.systems.validation import as_matrix, check_choice, check_positive, state_space
 
 
 class MpcStatus(enum.IntEnum):

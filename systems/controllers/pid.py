@@ -16,7 +16,8 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from modelfirst.systems._util import check_choice, check_positive, clip, is_float_array
+from modelfirst.systems.numerics import clip, is_float_array
+from modelfirst.systems.validation import check_choice, check_positive
 
 
 class ControllerStatus(enum.IntEnum):

@@ -7,8 +7,9 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from modelfirst.systems._util import as_matrix, check_positive, check_vector, clip, is_float_array
 from modelfirst.systems.controllers.pid import ControllerStatus
+from modelfirst.systems.numerics import clip, is_float_array
+from modelfirst.systems.validation import as_matrix, check_positive, check_vector
 
 
 def _gain(K):

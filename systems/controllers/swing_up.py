@@ -25,8 +25,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from modelfirst.systems._util import as_matrix, check_positive, is_float_array
+from modelfirst.systems.numerics import is_float_array
 from modelfirst.systems.plants import CartPole, Pendulum
+from modelfirst.systems.validation import as_matrix, check_positive
 
 
 class SwingUpMode(enum.IntEnum):

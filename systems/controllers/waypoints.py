@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from modelfirst.systems._util import check_positive
+from modelfirst.systems.validation import check_positive
 
 
 class WaypointFollower(LeafSystem):

@@ -5,7 +5,6 @@ from modelfirst.systems.estimators.kalman import (
     DiscreteKalmanFilter,
     ExtendedKalmanFilter,
     TimeVaryingKalmanFilter,
-    rk4_step,
 )
 from modelfirst.systems.estimators.luenberger import DiscreteObserver
 
@@ -15,5 +14,4 @@ __all__ = [
     "DiscreteObserver",
     "ExtendedKalmanFilter",
     "TimeVaryingKalmanFilter",
-    "rk4_step",
 ]

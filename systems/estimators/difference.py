@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems._util import check_positive
+from modelfirst.systems.validation import check_positive
 
 
 class BackwardDifference(LeafSystem):

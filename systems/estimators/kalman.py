@@ -18,8 +18,9 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems._util import as_matrix, check_positive, check_vector, state_space
+from modelfirst.systems.numerics import rk4_step
 from modelfirst.systems.plants.base import PlantModel
+from modelfirst.systems.validation import as_matrix, check_positive, check_vector, state_space
 
 
 def _covariance(name, value, n):
@@ -136,18 +137,6 @@ def TimeVaryingKalmanFilter(A, B, C, W, V, *, period, x0, P0) -> DiscreteKalmanF
         P0=P0,
         num_inputs=B.shape[1],
     )
-
-
-def rk4_step(model: PlantModel, x, u, dt: float, substeps: int = 1):
-    """One ZOH step of ``model``'s continuous dynamics by RK4 (any scalar type)."""
-    h = dt / substeps
-    for _ in range(substeps):
-        k1 = model.dynamics(x, u)
-        k2 = model.dynamics(x + 0.5 * h * k1, u)
-        k3 = model.dynamics(x + 0.5 * h * k2, u)
-        k4 = model.dynamics(x + h * k3, u)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 def _jacobian(fn, x):

@@ -6,13 +6,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems._util import (
-    as_matrix,
-    check_positive,
-    check_vector,
-    is_float_array,
-    state_space,
-)
+from modelfirst.systems.numerics import is_float_array
+from modelfirst.systems.validation import as_matrix, check_positive, check_vector, state_space
 
 
 class DiscreteObserver(LeafSystem):

@@ -7,7 +7,12 @@ from modelfirst.systems.plants.dc_motor import DcMotor, DcMotorCurrent, Discrete
 from modelfirst.systems.plants.double_integrator import DoubleIntegrator
 from modelfirst.systems.plants.holonomic import Holonomic
 from modelfirst.systems.plants.linear import LinearPlant
-from modelfirst.systems.plants.multicopter import Multicopter, MulticopterVelocity
+from modelfirst.systems.plants.multicopter import (
+    LandMode,
+    MakeSimulatedCopter,
+    Multicopter,
+    MulticopterVelocity,
+)
 from modelfirst.systems.plants.pendulum import Pendulum
 from modelfirst.systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
 from modelfirst.systems.plants.unicycle import Unicycle
@@ -21,8 +26,10 @@ __all__ = [
     "DoubleIntegrator",
     "Equilibrium",
     "Holonomic",
+    "LandMode",
     "LinearPlant",
     "MakePlanarArmMultibody",
+    "MakeSimulatedCopter",
     "Multicopter",
     "MulticopterVelocity",
     "OutputSpec",

@@ -27,7 +27,8 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from modelfirst.systems._util import check_batch, is_float_array
+from modelfirst.systems.numerics import is_float_array
+from modelfirst.systems.validation import check_batch
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modelfirst.systems._util import check_positive, clip, stack
+from modelfirst.systems.numerics import clip, stack
 from modelfirst.systems.plants.base import Equilibrium, PlantModel
+from modelfirst.systems.validation import check_positive
 
 
 @dataclass(frozen=True)

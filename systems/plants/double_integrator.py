@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modelfirst.systems._util import stack
+from modelfirst.systems.numerics import stack
 from modelfirst.systems.plants.base import Equilibrium, PlantModel
 
 

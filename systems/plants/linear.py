@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modelfirst.systems._util import check_positive, state_space
 from modelfirst.systems.plants.base import OutputSpec, PlantModel
+from modelfirst.systems.validation import check_positive, state_space
 
 
 @dataclass(frozen=True, eq=False)

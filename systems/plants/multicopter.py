@@ -25,7 +25,9 @@ its yaw −ψ).
     \dot\theta = \frac{\theta_{ref} - \theta}{\tau},\quad
     \dot\psi = \dot\psi_{ref}
 
-There is no ground in these models; the simulated board adds one.
+There is no ground in these models; the simulated board adds one. :func:`MakeSimulatedCopter`
+puts the autopilot's LAND mode (:class:`LandMode`) in front of a ``MulticopterVelocity``: the
+vehicle a copter scenario flies when it is not flying the real one.
 """
 
 from __future__ import annotations
@@ -33,9 +35,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
-from modelfirst.systems._util import check_positive, clip, stack
-from modelfirst.systems.plants.base import Equilibrium, PlantModel
+from modelfirst.systems.numerics import clip, stack
+from modelfirst.systems.plants.base import Equilibrium, Plant, PlantModel
+from modelfirst.systems.validation import check_positive
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")
 
@@ -167,3 +171,54 @@ class MulticopterVelocity(PlantModel):
 
     def hover(self, position=(0.0, 0.0, 1.0), yaw: float = 0.0) -> Equilibrium:
         return Equilibrium(self.vehicle.hover(position, yaw).x, np.zeros(4))
+
+
+class LandMode(LeafSystem):
+    """The autopilot's LAND mode in front of a simulated copter.
+
+    .. pydrake_system::
+
+        name: LandMode
+        input_ports:
+        - command
+        - land
+        - state
+        output_ports:
+        - command
+
+    Passes ``command`` through until ``land`` > 0.5, then descends at
+    ``min(speed, z / flare_time)`` [m/s] with no horizontal motion. The plant has
+    no ground: near it the descent slows so that z reaches 0 without crossing it,
+    which holds while the flare loop (z → v_z,ref → v_z, gains 1/flare_time and
+    K_z) is overdamped: ``flare_time ≥ 4 / K_z`` (4/3 s for the default K_z = 3 /s).
+    """
+
+    def __init__(self, *, speed=0.5, flare_time=2.0):
+        super().__init__()
+        self.speed = check_positive("speed", speed)
+        self.flare_time = check_positive("flare_time", flare_time)
+        self._command = self.DeclareVectorInputPort("command", 4)
+        self._land = self.DeclareVectorInputPort("land", 1)
+        self._state = self.DeclareVectorInputPort("state", 9)
+        self.DeclareVectorOutputPort("command", 4, self._calc)
+
+    def _calc(self, context, output):
+        if self._land.Eval(context)[0] <= 0.5:
+            output.SetFromVector(self._command.Eval(context))
+            return
+        z = max(float(self._state.Eval(context)[2]), 0.0)
+        output.SetFromVector([0.0, 0.0, -min(self.speed, z / self.flare_time), 0.0])
+
+
+def MakeSimulatedCopter(model: MulticopterVelocity | None = None, *, land_speed=0.5) -> Diagram:
+    """A Diagram with the ``CopterBridge``'s ports (``command``, ``land`` in; ``state``
+    out): :class:`LandMode` in front of ``Plant(MulticopterVelocity)``."""
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("copter", Plant(model or MulticopterVelocity()))
+    land = builder.AddNamedSystem("land_mode", LandMode(speed=land_speed))
+    builder.Connect(land.get_output_port(), plant.get_input_port())
+    builder.Connect(plant.GetOutputPort("state"), land.GetInputPort("state"))
+    builder.ExportInput(land.GetInputPort("command"), "command")
+    builder.ExportInput(land.GetInputPort("land"), "land")
+    builder.ExportOutput(plant.GetOutputPort("state"), "state")
+    return builder.Build()

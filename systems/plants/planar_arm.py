@@ -14,8 +14,9 @@ import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from modelfirst.systems._util import check_batch, check_positive, check_vector, clip
+from modelfirst.systems.numerics import clip
 from modelfirst.systems.plants.base import OutputSpec, PlantModel
+from modelfirst.systems.validation import check_batch, check_positive, check_vector
 
 
 class UnreachableError(ValueError):

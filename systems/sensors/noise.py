@@ -8,7 +8,7 @@ from pydrake.common import RandomDistribution
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain, RandomSource
 
-from modelfirst.systems._util import check_positive, check_vector
+from modelfirst.systems.validation import check_positive, check_vector
 
 
 def AddGaussianNoise(builder, port, sigma, *, period: float):

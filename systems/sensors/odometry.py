@@ -5,14 +5,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems._util import (
-    check_batch,
-    check_positive,
-    check_vector,
-    is_float_array,
-    stack,
-)
+from modelfirst.systems.numerics import is_float_array, stack
 from modelfirst.systems.plants.unicycle import Unicycle
+from modelfirst.systems.validation import check_batch, check_positive, check_vector
 
 
 def odometry_step(pose, ticks_left, ticks_right, *, ticks_per_rev, wheel_radius, track_width):

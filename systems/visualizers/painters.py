@@ -16,10 +16,10 @@ from pydrake.geometry import Cylinder, Meshcat, Rgba
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from modelfirst.systems._util import check_positive
 from modelfirst.systems.plants.cart_pole import CartPole
 from modelfirst.systems.plants.pendulum import Pendulum
 from modelfirst.systems.plants.planar_arm import PlanarArm
+from modelfirst.systems.validation import check_positive
 
 BLUE = Rgba(0.2, 0.4, 0.8, 1.0)
 ORANGE = Rgba(0.95, 0.55, 0.1, 1.0)

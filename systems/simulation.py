@@ -1,27 +1,26 @@
-"""What a scenario may use from its caller: a Meshcat to paint in, a progress bar."""
+"""Simulation helpers every layer uses: the run-time services handed to a scenario
+(:class:`Session`: a Meshcat to paint in, a progress bar, paced real-time runs) and the
+diagram builders the scenarios share (:func:`simulate_plant`, :func:`feedback`,
+:func:`constant_input`, :func:`run_open_loop`)."""
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TextIO
 
+import numpy as np
+from pydrake.common import RandomGenerator
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from modelfirst.systems.plants import Plant, PlantModel
 
 SPIN = 1e-3  # [s] of busy-waiting before each tick of a real-time run
 IDLE_GUARD = 2e-4  # [s] before a tick no idle() call starts (one takes up to ~100 µs)
-
-
-@dataclass(frozen=True)
-class HardwareLink:
-    """Where a hardware session talks: a mavutil URL, an optional signing key, a .tlog path."""
-
-    url: str
-    signing_key: bytes | None = None
-    tlog: str | None = None
 
 
 @dataclass
@@ -35,7 +34,9 @@ class Session:
 
     meshcat: Meshcat | None = None
     progress_stream: TextIO | None = None
-    hardware: HardwareLink | None = None  # set by `modelfirst hw`: drive the real (or sim) board
+    hardware: object = (
+        None  # a ``modelfirst.hw.session.HardwareLink``: drive the board, not the plant
+    )
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
     link: object = None  # the MavlinkLink a hardware scenario opened (`modelfirst hw` closes it)
     idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
@@ -129,5 +130,117 @@ class Session:
         print(f"t={context.get_time():6.1f}s {line}", file=self.progress_stream, flush=True)
 
 
-def cli_session(*, meshcat: bool) -> Session:
-    return Session(meshcat=Meshcat() if meshcat else None, progress_stream=sys.stderr)
+LOG_PERIOD = 1.0 / 256.0
+
+
+def simulate_plant(
+    model: PlantModel,
+    t_final: float,
+    *,
+    session: Session,
+    drive: Callable,
+    x0=None,
+    logged=("state",),
+    painter: Callable | None = None,
+    seed: int | None = None,
+    log_period: float = LOG_PERIOD,
+):
+    """Build ``Plant(model)`` + whatever ``drive`` adds, simulate, return the logs.
+
+    ``drive(builder, plant)`` connects the plant's input (and anything else)
+    and returns ``{name: output_port}`` to log besides the plant outputs
+    named in ``logged``. ``painter(meshcat)`` builds a painter wired by name
+    to the plant output of the same name, when the session has a Meshcat.
+    ``seed`` seeds every random source (``SetRandomContext``). Returns
+    ``{name: (t, values)}`` with ``values`` of shape ``(samples, size)``.
+    """
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(Plant(model))
+    ports = {name: plant.GetOutputPort(name) for name in logged}
+    ports.update(drive(builder, plant) or {})
+    loggers = {name: LogVectorOutput(port, builder, log_period) for name, port in ports.items()}
+    if painter is not None and session.meshcat is not None:
+        view = builder.AddSystem(painter(session.meshcat))
+        name = view.get_input_port().get_name()
+        builder.Connect(plant.GetOutputPort(name), view.get_input_port())
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    if seed is not None:
+        diagram.SetRandomContext(context, RandomGenerator(seed))
+    if x0 is not None:
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        if model.period is None:
+            plant_context.SetContinuousState(np.asarray(x0, float))
+        else:
+            plant_context.SetDiscreteState(np.asarray(x0, float))
+    session.simulate(diagram, context, t_final, label=type(model).__name__)
+    logs = {}
+    for name, logger in loggers.items():
+        log = logger.FindLog(context)
+        logs[name] = (log.sample_times(), log.data().T)
+    return logs
+
+
+def constant_input(value):
+    """A ``drive`` for :func:`simulate_plant`: a constant input on the plant's only input."""
+
+    def drive(builder, plant):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
+        builder.Connect(source.get_output_port(), plant.get_input_port())
+        return {}
+
+    return drive
+
+
+def feedback(
+    controller,
+    *,
+    measured: str = "state",
+    controller_input: str = "measurement",
+    reference=None,
+    measure: Callable | None = None,
+    log_control: bool = True,
+    logged_outputs=(),
+):
+    """A ``drive`` closing the loop: plant ``measured`` → controller ``controller_input``,
+    and the controller's output named as the plant's input (``control`` for a plant's
+    input vector, ``command`` for a mobile base's (v, ω)) → that input; a constant
+    ``reference`` if given.
+
+    ``measure(builder, port) -> port`` may insert sensors (noise, delay, an estimator)
+    between the plant output and the controller. The controller's output is logged under
+    the input's name (unless ``log_control`` is False), and so are its ``logged_outputs``
+    (e.g. ``("status",)``).
+    """
+
+    def drive(builder, plant):
+        block = builder.AddSystem(controller)
+        port = plant.GetOutputPort(measured)
+        if measure is not None:
+            port = measure(builder, port)
+        builder.Connect(port, block.GetInputPort(controller_input))
+        name = plant.get_input_port().get_name()
+        builder.Connect(block.GetOutputPort(name), plant.get_input_port())
+        if reference is not None:
+            source = builder.AddSystem(ConstantVectorSource(np.asarray(reference, float)))
+            builder.Connect(source.get_output_port(), block.GetInputPort("reference"))
+        logged = (name,) * log_control + tuple(logged_outputs)
+        return {output: block.GetOutputPort(output) for output in logged}
+
+    return drive
+
+
+def run_open_loop(
+    model: PlantModel, command, t_final: float, *, session: Session, extra=None, **kwargs
+):
+    """Simulate ``model`` under a constant input (see :func:`simulate_plant`).
+
+    ``extra(builder, plant)`` may add blocks (sensors) and return ports to log.
+    """
+    constant = constant_input(command)
+
+    def drive(builder, plant):
+        constant(builder, plant)
+        return extra(builder, plant) if extra is not None else {}
+
+    return simulate_plant(model, t_final, session=session, drive=drive, **kwargs)

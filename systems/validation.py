@@ -1,14 +1,9 @@
-"""Scalar-generic numerics and parameter validation shared by every block.
+"""Parameter validation: the one set of checks every layer uses (public API).
 
-The dynamics of every plant are written once with these helpers so that the
-same function runs on
-
-* a float state ``(n,)`` or a batch of float states ``(..., n)`` (numpy),
-* an ``AutoDiffXd`` object array (``Linearize``, Drake's LQR / Kalman builders),
-* a ``symbolic.Expression`` object array (SOS, ``ToSymbolic``).
-
-``numpy`` ufuncs (``np.sin``, ``np.cos``, ``np.tan``...) already dispatch to the
-Drake scalar types; only stacking and clipping need care.
+Each check returns the value converted (a float, a float array) or raises a
+``ValueError`` / ``TypeError`` saying what was expected and what was found, in
+python-control's words: "Incompatible dimensions of Q; expected (4, 4) but
+found (3, 3)", "unknown planner 'rrtx'; valid: rrt, rrtconnect, ...".
 """
 
 from __future__ import annotations
@@ -16,35 +11,6 @@ from __future__ import annotations
 import numbers
 
 import numpy as np
-import pydrake.math as drake_math
-
-
-def stack(*columns):
-    """Stack scalar-or-batch columns along the last axis, broadcasting constants.
-
-    ``stack(x[..., 0], 1.0)`` gives shape ``(2,)`` for one state and ``(N, 2)``
-    for a batch of ``N`` states, for float and Drake scalar types alike.
-    """
-    if all(np.ndim(c) == 0 for c in columns):  # one state: the hot path of a simulation
-        return np.array([c.item() if isinstance(c, np.ndarray) else c for c in columns])
-    arrays = np.broadcast_arrays(*[np.asarray(c) for c in columns])
-    return np.stack(arrays, axis=-1)
-
-
-def clip(value, low, high):
-    """Elementwise saturation ``min(max(value, low), high)`` for any scalar type."""
-    array = np.asarray(value)
-    if array.dtype == object:
-        out = np.vectorize(lambda v: drake_math.min(drake_math.max(v, low), high), otypes=[object])(
-            array
-        )
-        return out[()] if out.ndim == 0 else out
-    return np.clip(array, low, high)
-
-
-def is_float_array(value) -> bool:
-    """True when ``value`` holds plain floats (run-time checks apply only then)."""
-    return np.asarray(value).dtype != object
 
 
 def check_positive(name: str, value, *, allow_zero: bool = False, allow_inf: bool = False) -> float:
