@@ -18,6 +18,7 @@ from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import SymbolicVectorSystem
 
+from modelfirst.diagrams.catalog import BENCHMARKS
 from modelfirst.systems.plants import CartPole, Plant
 from modelfirst.systems.simulation import Session
 
@@ -25,6 +26,11 @@ _BENCHMARKS: dict[str, Callable[[Session], dict]] = {}
 
 
 def benchmark(name: str):
+    """Register ``fn(session) -> {"rows": [...]}`` as benchmark ``name`` (one of the
+    catalogue's :data:`~modelfirst.diagrams.catalog.BENCHMARKS`)."""
+    if name not in BENCHMARKS:
+        raise ValueError(f"benchmark {name!r} is not in the catalogue; valid: {list(BENCHMARKS)}")
+
     def decorate(fn):
         _BENCHMARKS[name] = fn
         return fn
@@ -428,24 +434,25 @@ def bench_mpc(session: Session) -> dict:
 
 @benchmark("hw")
 def bench_hw(session: Session) -> dict:
-    """The bridge's own cost per step (receive + setpoint, with the session's .tlog) with
-    the simulated board streaming, in the paced 100 Hz loop and back to back (hot); how
-    long a setpoint waits for the link's writer thread; the loop's period jitter; and,
-    measured in the same run, the pymavlink round trip on loopback and the jitter of the
-    same pacer driving nothing but a probe (what the machine allows)."""
+    """The bridge's own cost per step (receive update + COMMAND_LONG and setpoint
+    publishes, with the session's .tlog) with the simulated board streaming, in the paced
+    100 Hz loop and back to back (hot); how long a setpoint waits for the link's writer
+    thread; the loop's period jitter; and, measured in the same run, the pymavlink round
+    trip on loopback and the jitter of the same pacer driving nothing but a probe (what
+    the machine allows)."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
     from pymavlink import mavutil
 
-    from modelfirst.diagrams.commands import _free_udp_port, start_simulated_board
+    from modelfirst.diagrams.commands import start_simulated_board
     from modelfirst.hw.bridge import RoverBridge
-    from modelfirst.hw.link import MavlinkLink
-    from modelfirst.hw.probe import WallClockProbe, jitter_stats
+    from modelfirst.hw.link import MavlinkLink, free_udp_port
+    from modelfirst.hw.probe import StepTimer, WallClockProbe, jitter_stats
     from modelfirst.hw.protocol import M
 
     # 1. The pymavlink round trip (its own encode, send, parse): a heartbeat out, a
     #    COMMAND_ACK back, 1 kHz pacing.
-    port = _free_udp_port()
+    port = free_udp_port()
     echo = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{port}", source_system=1, dialect="ardupilotmega"
     )
@@ -468,39 +475,19 @@ def bench_hw(session: Session) -> dict:
     client.close()
 
     # 2. The bridge's cost per 100 Hz step against a streaming board, timed inside
-    #    the real-time Simulator (receive update + setpoint publish).
-    receive_costs, send_costs = [], []
+    #    the real-time Simulator by the bridge's step timer.
+    timer = StepTimer()
+    setpoint_id = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+    to_wire = []  # (queued, written) [s] of each setpoint, from the link's writer thread
 
-    class TimedBridge(RoverBridge):
-        def _receive(self, context, state):
-            start = time.perf_counter()
-            super()._receive(context, state)
-            receive_costs.append(time.perf_counter() - start)
-
-        def _send_setpoint(self, context):
-            start = time.perf_counter()
-            super()._send_setpoint(context)
-            send_costs.append(time.perf_counter() - start)
+    def written(frame, queued, wrote):
+        if int.from_bytes(frame[7:10], "little") == setpoint_id:
+            to_wire.append((queued, wrote))
 
     board, url = start_simulated_board("rover")  # its own process, as in `modelfirst hw`
     tlog = tempfile.TemporaryDirectory()  # a session logs everything: so does the benchmark
-    link = MavlinkLink(url, log=Path(tlog.name) / "bench.tlog")
-    # When each setpoint is queued (send) and when the writer thread has written it.
-    queued, written = [], []
-    send, write = link.send, link._write
-
-    def timed_send(name, *fields):
-        if name == "set_position_target_local_ned":
-            queued.append(time.perf_counter())
-        return send(name, *fields)
-
-    def timed_write(frame):
-        write(frame)
-        if int.from_bytes(frame[7:10], "little") == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
-            written.append(time.perf_counter())
-
-    link.send, link._write = timed_send, timed_write
-    bridge = TimedBridge(link, setpoint_rate=100.0)
+    link = MavlinkLink(url, log=Path(tlog.name) / "bench.tlog", on_written=written)
+    bridge = RoverBridge(link, setpoint_rate=100.0, step_timer=timer)
     builder = DiagramBuilder()
     builder.AddSystem(bridge)
     command = builder.AddSystem(ConstantVectorSource([0.2, 0.1]))
@@ -521,7 +508,8 @@ def bench_hw(session: Session) -> dict:
             progress_stream=session.progress_stream, idle=lambda root: bridge.idle(bridge_context)
         )
         paced_session.simulate(diagram, context, 10.0, realtime=0.01, label="bench hw: paced loop")
-        paced, paced_stamps, paced_setpoints = len(receive_costs), len(stamps), len(queued)
+        paced_end = time.perf_counter()
+        paced, paced_stamps = len(timer.costs["receive"]), len(stamps)
         # 3. The same steps back to back (unpaced, 2 s of simulated time): the hot cost.
         Simulator(diagram, context).AdvanceTo(12.0)
     finally:
@@ -531,15 +519,11 @@ def bench_hw(session: Session) -> dict:
         tlog.cleanup()
     session.progress(1.0, "bench hw")
 
-    def step_costs(steps):
-        n = min(len(receive_costs[steps]), len(send_costs[steps]))
-        return (np.array(receive_costs[steps][:n]) + np.array(send_costs[steps][:n])) * 1e6
-
-    costs = step_costs(slice(300, paced))  # after the handshake (3 s at 100 Hz)
-    hot = step_costs(slice(paced, None))
+    costs = timer.step_costs(steps=slice(300, paced)) * 1e6  # after the handshake (3 s)
+    hot = timer.step_costs(steps=slice(paced, None)) * 1e6
     jitter = jitter_stats(stamps[300:paced_stamps], 0.01)
     bare_jitter = jitter_stats(bare_stamps, 0.01)
-    to_wire = (np.array(written[:paced_setpoints]) - np.array(queued[:paced_setpoints])) * 1e6
+    waits = np.array([wrote - queued for queued, wrote in to_wire if queued < paced_end]) * 1e6
     return {
         "benchmark": "hw",
         "rows": [
@@ -548,8 +532,8 @@ def bench_hw(session: Session) -> dict:
                 "bridge_step_median_us": float(np.median(costs)),
                 "bridge_step_p99_us": float(np.percentile(costs, 99)),
                 "bridge_step_hot_median_us": float(np.median(hot)),
-                "setpoint_to_wire_median_us": float(np.median(to_wire)),
-                "setpoint_to_wire_p99_us": float(np.percentile(to_wire, 99)),
+                "setpoint_to_wire_median_us": float(np.median(waits)),
+                "setpoint_to_wire_p99_us": float(np.percentile(waits, 99)),
                 **jitter,
                 "bare_pacer_jitter_median_ms": bare_jitter["jitter_median_ms"],
                 "bare_pacer_jitter_p99_ms": bare_jitter["jitter_p99_ms"],
@@ -559,3 +543,45 @@ def bench_hw(session: Session) -> dict:
             }
         ],
     }
+
+
+@benchmark("cli")
+def bench_cli(session: Session) -> dict:
+    """Start-up of ``modelfirst --help`` and ``modelfirst list`` (the catalogue, no Drake)
+    against ``python -c "import pydrake.systems.framework"`` and a bare interpreter, each a
+    fresh process, medians of 9 runs."""
+    import subprocess
+    import sys
+
+    console = str(Path(sys.executable).with_name("modelfirst"))
+    commands = {
+        "modelfirst --help": [console, "--help"],
+        "modelfirst list": [console, "list"],
+        "modelfirst list --json": [console, "list", "--json"],
+        "import pydrake.systems.framework": [
+            sys.executable,
+            "-c",
+            "import pydrake.systems.framework",
+        ],
+        "python -c pass": [sys.executable, "-c", "pass"],
+    }
+    medians = {}
+    for k, (case, command) in enumerate(commands.items()):
+        medians[case] = median_seconds(
+            lambda command=command: subprocess.run(command, capture_output=True, check=True),
+            repeat=9,
+        )
+        session.progress((k + 1) / len(commands), "bench cli")
+    drake = medians["import pydrake.systems.framework"]
+    rows = [
+        {
+            "case": case,
+            "median_ms": medians[case] * 1e3,
+            "baseline": "import pydrake.systems.framework (fresh process)",
+            "baseline_median_ms": drake * 1e3,
+            "ratio": medians[case] / drake,
+        }
+        for case in ("modelfirst --help", "modelfirst list", "modelfirst list --json")
+    ]
+    rows.append({"case": "python -c pass", "median_ms": medians["python -c pass"] * 1e3})
+    return {"benchmark": "cli", "rows": rows}

@@ -51,6 +51,7 @@ BENCHMARKS = {
     "planners": "grid A* vs scipy Dijkstra and heapq A*; OMPL sampling planners",
     "mpc": "MPC QP solvers along a closed loop against an exact solve",
     "hw": "MAVLink bridge step and loop jitter in the paced loop vs a pymavlink round trip",
+    "cli": "start-up of modelfirst --help and list vs importing pydrake.systems.framework",
 }
 """``modelfirst bench NAME``: the benchmarks of :mod:`modelfirst.diagrams.benchmarks`."""
 

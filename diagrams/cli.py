@@ -169,8 +169,6 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "list":
-            from modelfirst.analysis.report import to_jsonable
-
             table = [
                 {
                     "name": s.name,
@@ -182,6 +180,8 @@ def main(argv=None) -> int:
                 for s in scenarios().values()
             ]
             if args.json:
+                from modelfirst.analysis.report import to_jsonable  # numpy: only for JSON
+
                 print(json.dumps(to_jsonable(table)))
             else:
                 for row in table:

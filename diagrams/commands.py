@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import tempfile
@@ -89,25 +88,6 @@ def _save_arrays(out, arrays):
         np.savez(Path(out) / "arrays.npz", **arrays)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
-def _safe_stop(url: str, bridge, autopilot: str, signing_key=None, link=None):
-    """The profile's safe stop (rover, motor: zero command then disarm; copter: land),
-    three times (UDP may drop one), on the session's ``link`` when it has one (its .tlog
-    then records the stop) or a new one; the link is closed after."""
-    from modelfirst.hw.link import MavlinkLink
-
-    link = link or MavlinkLink(url, signing_key=signing_key)
-    for _ in range(3):
-        for message in bridge.safe_stop_messages(autopilot=autopilot):
-            link.send(*message)
-    link.close()
-
-
 def _wait_for_heartbeat(url: str, key, timeout: float = 30.0, process=None):
     """Block until the board at ``url`` answers (a process takes a second or two to
     start); give up at once if its ``process`` has exited."""
@@ -134,9 +114,9 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
     answers; returns (the process, the URL to connect to). ``faults`` are simboard
     fault options without their dashes (``"drop-rate=0.2"``, ``"deny-arming"``). Its
     stderr is kept and shown if it does not come up."""
-    from modelfirst.hw.link import load_signing_key
+    from modelfirst.hw.link import free_udp_port, load_signing_key
 
-    port = _free_udp_port()
+    port = free_udp_port()
     command = [
         sys.executable,
         "-m",
@@ -183,12 +163,12 @@ def hw_command(
     :func:`start_simulated_board`). While it runs, a status line (phase, link,
     loop rate, jitter) and the autopilot's STATUSTEXT messages go to stderr. At the end,
     on an error or on Ctrl-C the vehicle is stopped safely as its profile requires
-    (rover, motor: zero command, then disarm; copter: LAND, never a disarm in the air);
+    (:func:`modelfirst.hw.session.safe_stop`; rover, motor: zero command, then disarm;
+    copter: LAND, never a disarm in the air);
     the .tlog is flushed message by message, so it survives an interruption.
     """
-    from modelfirst.hw.bridge import BRIDGES
-    from modelfirst.hw.link import load_signing_key
-    from modelfirst.hw.session import HardwareLink
+    from modelfirst.hw.link import MavlinkLink, load_signing_key
+    from modelfirst.hw.session import HardwareLink, safe_stop, vehicle_profile
 
     scenario = get_scenario(name)
     if scenario.kind != "hw":
@@ -199,6 +179,7 @@ def hw_command(
     if duration is not None:
         overrides["duration"] = str(duration)
     autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")
+    profile = vehicle_profile(scenario.vehicle, autopilot)  # for the safe stop
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
         board, connect = start_simulated_board(
@@ -212,7 +193,7 @@ def hw_command(
     try:
         params, result = scenario.run(overrides, session=session)
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
-        _safe_stop(connect, BRIDGES[scenario.vehicle], autopilot, key, session.link)
+        safe_stop(session.link or MavlinkLink(connect, signing_key=key), profile)
         if board is not None:
             board.terminate()
             board.wait(timeout=10)

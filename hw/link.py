@@ -19,6 +19,7 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from fastcrc.crc16 import mcrf4xx
@@ -31,6 +32,14 @@ from modelfirst.hw.protocol import (
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, length, incompat, compat, seq, sys, comp, id
 _CRC = struct.Struct("<H")
 _SIGNATURE_STAMP = struct.Struct("<BQ")  # link id, 48-bit timestamp (first 7 bytes)
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port that is free on ``host`` now (the kernel's choice; another process may
+    take it before it is used)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
 
 
 def load_signing_key(path=None, *, env: str = "MODELFIRST_MAVLINK_KEY") -> bytes | None:
@@ -147,7 +156,13 @@ class MavlinkLink:
     which writes it to the transport and to the log, in order. The caller never waits
     for a system call: on this VM a cold loopback ``sendto`` costs ~40 µs, a hand-over
     ~15 µs, and the frame is on the wire when the loop next releases the GIL (its sleep
-    to the next tick). :meth:`close` sends what is queued first."""
+    to the next tick). :meth:`close` sends what is queued first.
+
+    ``on_written(frame, queued, written)`` is an instrumentation hook (``modelfirst bench
+    hw`` uses it): called on the writer thread after each frame has reached the
+    transport, with the ``time.perf_counter()`` [s] at which :meth:`send` queued it and
+    at which the write returned. Keep it short; it must not raise.
+    """
 
     def __init__(
         self,
@@ -158,6 +173,7 @@ class MavlinkLink:
         signing_key: bytes | None = None,
         require_signing: bool = False,
         log=None,
+        on_written: Callable[[bytes, float, float], None] | None = None,
     ):
         self.connection = mavutil.mavlink_connection(
             url,
@@ -171,6 +187,7 @@ class MavlinkLink:
         self.send_errors = 0  # frames the transport refused (no peer yet, device gone)
         self.log = TelemetryLog(log) if log is not None else None
         self.rejected = 0  # unsigned / badly signed messages dropped
+        self._on_written = on_written
         self._prefetched: list | None = None  # parsed by prefetch(), for poll()
         self._encoders: dict[str, FrameEncoder] = {}
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -201,16 +218,20 @@ class MavlinkLink:
         mav.total_bytes_sent += len(frame)
         if mav.signing.sign_outgoing:
             mav.signing.timestamp += 1
-        self._outbox.put(frame)
+        self._outbox.put((frame, time.perf_counter() if self._on_written is not None else None))
         return frame
 
     def _drain(self):
         """The writer thread: transport, then log, frame by frame, until ``None``."""
-        while (frame := self._outbox.get()) is not None:
+        while (item := self._outbox.get()) is not None:
+            frame, queued_at = item
             try:
                 self._write(frame)
             except Exception:  # whatever the transport raises, the writer goes on
                 self.send_errors += 1
+            else:
+                if self._on_written is not None:
+                    self._on_written(frame, queued_at, time.perf_counter())
             if self.log is not None:
                 self.log.write(frame)
 

@@ -1,4 +1,5 @@
-"""Loop timing of a real-time session: wall-clock stamps of a periodic event."""
+"""Loop timing of a real-time session: wall-clock stamps of a periodic event, the cost
+of a bridge's events, the status line."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from modelfirst.hw.bridge import LINK_STATUS_FIELDS, CommandFault, Phase
-from modelfirst.systems.validation import check_positive
+from modelfirst.hw.machine import LINK_STATUS_FIELDS, CommandFault, Phase
+from modelfirst.systems.validation import check_choice, check_positive
 
 
 class WallClockProbe(LeafSystem):
@@ -22,6 +23,48 @@ class WallClockProbe(LeafSystem):
         self.DeclarePeriodicPublishEvent(
             self.period, 0.0, lambda context: self._stamps.append(time.perf_counter())
         )
+
+
+class StepTimer:
+    """The wall-clock cost [s] of every call of a bridge's events, by event (a diagnostic,
+    like :class:`WallClockProbe`'s stamps: the lists are the measurement, not state of
+    the diagram).
+
+    Pass it as ``MavlinkBridge(..., step_timer=timer)``; ``costs`` then holds, call by
+    call, ``"receive"`` (the update: poll and state machine), ``"requests"`` (the
+    COMMAND_LONG publish), ``"setpoint"`` and ``"heartbeat"`` (publishes).
+
+    Example
+    -------
+    >>> timer = StepTimer()
+    >>> square = timer.timed("receive", lambda x: x * x)
+    >>> square(3), len(timer.costs["receive"])
+    (9, 1)
+    """
+
+    EVENTS = ("receive", "requests", "setpoint", "heartbeat")
+
+    def __init__(self):
+        self.costs: dict[str, list[float]] = {event: [] for event in self.EVENTS}
+
+    def timed(self, event: str, handler):
+        """``handler``, appending the duration of each call to ``costs[event]``."""
+        costs = self.costs[check_choice("event", event, self.EVENTS)]
+
+        def run(*args):
+            start = time.perf_counter()
+            result = handler(*args)
+            costs.append(time.perf_counter() - start)
+            return result
+
+        return run
+
+    def step_costs(self, events=("receive", "requests", "setpoint"), steps=slice(None)):
+        """[s] the sum of ``events``' costs, call by call (the k-th call of each; as many
+        as the shortest has), over the calls ``steps``."""
+        columns = [self.costs[check_choice("event", e, self.EVENTS)][steps] for e in events]
+        n = min(len(column) for column in columns)
+        return np.sum([column[:n] for column in columns], axis=0)
 
 
 def jitter_stats(stamps, period: float) -> dict:

@@ -115,6 +115,11 @@ ATTITUDE_YAW_RATE_MASK = (
 )
 
 
+def time_boot_ms(now: float) -> int:
+    """A ``time_boot_ms`` stamp (uint32 [ms], wrapping) from a time [s]."""
+    return int(now * 1e3) & 0xFFFFFFFF
+
+
 def velocity_setpoint(stamp_ms: int, target, frame: int, velocity, yaw_rate: float) -> tuple:
     """SET_POSITION_TARGET_LOCAL_NED fields: velocity (NED or body) [m/s] and yaw rate [rad/s]."""
     vx, vy, vz = (float(v) for v in velocity)

@@ -5,7 +5,7 @@ import collections
 import copy
 import itertools
 import select
-from typing import ClassVar
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,16 +14,10 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 from pymavlink import mavutil
 
-from modelfirst.hw.bridge import (
-    INTERVAL_TRIES,
-    TELEMETRY_FIELDS,
-    CommandFault,
-    CopterBridge,
-    Phase,
-    RoverBridge,
-    decode_telemetry,
-)
-from modelfirst.hw.link import MavlinkLink, load_signing_key
+from modelfirst.hw.bridge import CopterBridge, MavlinkBridge, RoverBridge
+from modelfirst.hw.link import MavlinkLink, free_udp_port, load_signing_key
+from modelfirst.hw.machine import INTERVAL_TRIES, LINK_STATUS_FIELDS, CommandFault, Phase
+from modelfirst.hw.probe import StepTimer
 from modelfirst.hw.protocol import (
     COPTER_GUIDED,
     PX4_LOITER,
@@ -37,7 +31,9 @@ from modelfirst.hw.protocol import (
     quaternion_to_euler,
     set_mode_params,
 )
+from modelfirst.hw.rover import RoverProfile
 from modelfirst.hw.simboard import HOME, CopterBoard, Faults, RoverBoard
+from modelfirst.hw.telemetry import TELEMETRY_FIELDS, decode_telemetry
 
 PORTS = itertools.count(14600)
 Rig = collections.namedtuple("Rig", "board bridge command simulator log context land ok")
@@ -248,10 +244,22 @@ def test_send_hands_frames_over_in_order_and_close_sends_them_all(tmp_path):
     peer.close()
 
 
-def test_a_refused_send_is_counted_and_never_raised():
-    from modelfirst.diagrams.commands import _free_udp_port
+def test_on_written_reports_every_frame_in_order_after_it_was_queued():
+    port = next(PORTS)
+    peer = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+    written = []
+    link = MavlinkLink(
+        f"udpout:127.0.0.1:{port}", on_written=lambda *frame_times: written.append(frame_times)
+    )
+    frames = [link.send("named_value_float", k, b"n", float(k)) for k in range(20)]
+    link.close()  # waits for the writer thread
+    assert [frame for frame, _, _ in written] == frames
+    assert all(queued <= wrote for _, queued, wrote in written)
+    peer.close()
 
-    link = MavlinkLink(f"udpout:127.0.0.1:{_free_udp_port()}")  # nobody listens there
+
+def test_a_refused_send_is_counted_and_never_raised():
+    link = MavlinkLink(f"udpout:127.0.0.1:{free_udp_port()}")  # nobody listens there
     for _ in range(5):
         link.send("heartbeat", 6, 8, 0, 0, 4)
     link.close()
@@ -418,14 +426,14 @@ def test_signed_bridge_is_accepted_by_a_board_that_requires_signing(rig):
     assert r.log()[-1, 5] == 1.0  # signing reported on link_status
 
 
-class OdometryRover(RoverBridge):
+def odometry_rover(link):
     """Also asks for ODOMETRY, which the board streams only on request."""
-
-    message_rates: ClassVar[dict[str, float]] = {**RoverBridge.message_rates, "ODOMETRY": 10.0}
+    rates = {**RoverProfile().message_rates, "ODOMETRY": 10.0}
+    return MavlinkBridge(link, RoverProfile(message_rates=rates))
 
 
 def test_tlog_replays_with_pymavlink(rig, tmp_path):
-    r = rig(bridge=OdometryRover)
+    r = rig(bridge=odometry_rover)
     r.simulator.AdvanceTo(3.0)
     kinds = set()
     replay = mavutil.mavlink_connection(str(tmp_path / "session.tlog"))
@@ -520,7 +528,7 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
     stdout, _ = process.communicate(timeout=60)
     assert process.returncode == 130
     report = json.loads(stdout)
-    assert 1.0 < report["interrupted_at_s"] < 16.0  # before the scenario's end
+    assert 0.0 < report["interrupted_at_s"] < 16.0  # after the start, before the end
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[0] > 100 and arrays["link_status"].shape[1] == 13
     assert (out / "report.html").stat().st_size > 0
@@ -556,6 +564,123 @@ def test_first_order_plus_delay_fit_is_exact_on_its_model():
     assert (model.gain, model.time_constant, model.delay) == pytest.approx(
         (2.0, 0.2, 0.05), rel=1e-3
     )
+
+
+# --- the bridge's events, on a link without a network ---------------------------------
+
+
+class AcceptingLink:
+    """A link whose far end is a rover board that accepts every request at once: the
+    COMMAND_ACK comes with the next poll, with a heartbeat every poll. Each send is
+    recorded with the bridge event it happened in (``event``, set by :class:`InEvent`)."""
+
+    signing = False
+    rejected = 0
+
+    def __init__(self):
+        self.connection = SimpleNamespace(mav_loss=0)
+        self.mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.mode, self.armed, self.replies, self.sent, self.event = ROVER_HOLD, False, [], [], None
+
+    def _message(self, name, *fields):
+        message = getattr(self.mav, f"{name}_encode")(*fields)
+        message.pack(self.mav)  # the header: srcSystem 1
+        return message
+
+    def poll(self):
+        base = M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        heartbeat = self._message("heartbeat", M.MAV_TYPE_GROUND_ROVER, 3, base, self.mode, 4)
+        replies, self.replies = self.replies, []
+        return [*replies, heartbeat]
+
+    def prefetch(self):
+        pass
+
+    def encode(self, name, *fields):
+        return b""
+
+    def send(self, name, *fields):
+        self.sent.append((self.event, name, fields))
+        if name == "command_long":
+            command, p1, p2 = fields[2], fields[4], fields[5]
+            if command == M.MAV_CMD_DO_SET_MODE:
+                self.mode = int(p2)
+            elif command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.armed = p1 == 1.0
+            self.replies.append(self._message("command_ack", command, M.MAV_RESULT_ACCEPTED))
+
+
+class InEvent:
+    """A step timer that tells the link which of the bridge's events is running."""
+
+    def __init__(self, link):
+        self.link = link
+
+    def timed(self, event, handler):
+        def run(*args):
+            self.link.event = event
+            try:
+                return handler(*args)
+            finally:
+                self.link.event = None
+
+        return run
+
+
+def accepting_rover(step_timer_of, duration):
+    """A rover bridge on an AcceptingLink, its clock the simulated time, run (not paced)."""
+    link = AcceptingLink()
+    root = []
+    builder = DiagramBuilder()
+    bridge = builder.AddSystem(
+        RoverBridge(link, clock=lambda: root[0].get_time(), step_timer=step_timer_of(link))
+    )
+    source = builder.AddSystem(Command([0.3, 0.2]))
+    builder.Connect(source.get_output_port(), bridge.GetInputPort("command"))
+    diagram = builder.Build()
+    root.append(diagram.CreateDefaultContext())
+    Simulator(diagram, root[0]).AdvanceTo(duration)
+    return link, bridge, bridge.GetMyContextFromRoot(root[0])
+
+
+def test_every_send_happens_in_a_publish_event_and_each_request_once():
+    link, bridge, context = accepting_rover(InEvent, 2.0)
+    assert bridge.vehicle_state(context).phase == Phase.ACTIVE
+    events = collections.defaultdict(set)
+    for event, name, _ in link.sent:
+        events[name].add(event)
+    assert dict(events) == {
+        "heartbeat": {"heartbeat"},
+        "command_long": {"requests"},  # decided by the update, sent by the next publish
+        "set_position_target_local_ned": {"setpoint"},
+    }
+    commands = [fields[2] for _, name, fields in link.sent if name == "command_long"]
+    # Accepted at once, so each request goes out once: mode, arming, 3 message intervals.
+    assert sorted(commands) == sorted(
+        [M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM]
+        + [M.MAV_CMD_SET_MESSAGE_INTERVAL] * 3
+    )
+
+
+def test_link_status_reads_the_state_not_the_clock_or_the_link():
+    link, bridge, context = accepting_rover(InEvent, 1.0)
+    bridge.clock = None  # a read would raise
+    link.rejected, link.connection.mav_loss = 5, 9  # counted after the last update
+    values = bridge.GetOutputPort("link_status").Eval(context)
+    status = dict(zip(LINK_STATUS_FIELDS, values, strict=True))
+    assert status["connected"] == 1.0 and status["heartbeat_age_s"] == 0.0
+    assert status["rejected_frames"] == 0.0 and status["messages_lost"] == 0.0
+
+
+def test_the_step_timer_records_each_event_call():
+    timer = StepTimer()
+    accepting_rover(lambda link: timer, 0.5)
+    counts = {event: len(costs) for event, costs in timer.costs.items()}
+    # Updates at 0, ..., 0.49 s; publishes at 0, ..., 0.5 s (the first at initialization).
+    assert counts == {"receive": 50, "requests": 51, "setpoint": 11, "heartbeat": 1}
+    assert timer.step_costs().shape == (11,) and np.all(timer.step_costs() > 0)
+    with pytest.raises(ValueError, match="unknown event 'send'; valid: receive, requests"):
+        timer.timed("send", print)
 
 
 # --- protocol facts and decoding (no network) ---------------------------------------

@@ -106,3 +106,10 @@ def test_every_scenario_module_registers_exactly_its_catalogue_entries():
     modules = {entry.module for entry in SCENARIOS}
     on_disk = {p.stem for p in (ROOT / "diagrams" / "scenarios").glob("*.py")} - {"__init__"}
     assert modules == on_disk
+
+
+def test_the_catalogue_benchmarks_are_the_registered_ones():
+    from modelfirst.diagrams.benchmarks import benchmarks
+    from modelfirst.diagrams.catalog import BENCHMARKS
+
+    assert set(benchmarks()) == set(BENCHMARKS)

@@ -139,7 +139,8 @@ def test_unknown_scenario_and_parameter_list_valid_names(capsys):
 def test_unknown_benchmark_lists_valid_names(capsys):
     assert main(["bench", "planets"]) == 2
     assert (
-        "unknown benchmark 'planets'; valid: hw, mpc, planners, plants" in capsys.readouterr().err
+        "unknown benchmark 'planets'; valid: cli, hw, mpc, planners, plants"
+        in capsys.readouterr().err
     )
 
 
