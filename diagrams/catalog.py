@@ -34,6 +34,7 @@ class Entry:
     kind: str = "run"
     analyze: bool = False
     vehicle: str | None = None  # kind "hw": the vehicle profile (rover, copter, motor)
+    board_options: tuple[str, ...] = ()  # parameters the simulated board takes too (hw)
 
     def __post_init__(self):
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
@@ -591,10 +592,13 @@ SCENARIOS: tuple[Entry, ...] = (
         vehicle="rover",
         description=(
             "Drive a square with the waypoint follower: on the Unicycle plant with `run`, or "
-            "through the rover bridge with `modelfirst hw rover-square` (the same ports)."
+            "through the rover bridge with `modelfirst hw rover-square` (the same ports). "
+            "steering=car: a car-steered rover (L = 0.3 m, 30°, R_min 0.52 m), which "
+            "cannot turn on the spot, flies arcs within its turning radius."
         ),
         metrics=("corners_reached", "max_corner_error_m", "distance_m"),
-        parameters={"duration": 16.0, "side": 1.0, "v_max": 0.3},
+        parameters={"duration": 16.0, "side": 1.0, "v_max": 0.3, "steering": "skid"},
+        board_options=("steering",),
     ),
     Entry(
         "motor-identify",

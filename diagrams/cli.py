@@ -60,6 +60,25 @@ def _simboard(args) -> int:
         raise ValueError(f"--listen expects udp:HOST:PORT; found {args.listen!r}")
     key = load_signing_key(args.signing_key) if args.signing_key else None
     options = {"autopilot": args.autopilot} if args.vehicle == "copter" else {}
+    navigation = ("position_delay", "gcs_failsafe")
+    takes = {  # the board options of each vehicle (a flag not given is None)
+        "rover": (*navigation, "steering", "wheelbase", "steering_max"),
+        "copter": (*navigation, "rtl_altitude"),
+        "motor": (),
+    }
+    names = (*navigation, "rtl_altitude", "steering", "wheelbase", "steering_max")
+    flag = {name: "--" + name.replace("_", "-") for name in names}
+    for name in names:
+        if (value := getattr(args, name)) is None:
+            continue
+        if name not in takes[args.vehicle]:
+            owners = " / ".join(vehicle for vehicle, taken in takes.items() if name in taken)
+            raise ValueError(f"{flag[name]} is a {owners} option; found --vehicle {args.vehicle}")
+        options[name] = value
+    for name in ("wheelbase", "steering_max"):
+        if name in options and options.get("steering") != "car":
+            found = options.get("steering", "skid")
+            raise ValueError(f"{flag[name]} needs --steering car; found --steering {found}")
     faults = Faults(
         drop_rate=args.drop_rate,
         latency=args.latency,
@@ -118,9 +137,20 @@ def _parser():
         metavar="NAME[=VALUE]",
         help="a simboard fault option for the simulated board (drop-rate=0.2, reboot-at=8, ...)",
     )
+    p_hw.add_argument(
+        "--on-link-recovery",
+        default="hold",
+        choices=("hold", "resume"),
+        help="after a link loss in ACTIVE: hold (brake, wait for the end) or resume",
+    )
     p_hw.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_hw.add_argument("--out", metavar="DIR", help="report, session.tlog and arrays.npz")
-    p_board = sub.add_parser("simboard", help="serve a simulated MAVLink board (loopback)")
+    p_board = sub.add_parser(
+        "simboard",
+        help="serve a simulated MAVLink board (loopback)",
+        description="Serve a simulated autopilot or motor board over UDP, in real time "
+        "(what each vehicle does: modelfirst.hw.simboard).",
+    )
     p_board.add_argument("--vehicle", default="rover", help="rover, copter or motor")
     p_board.add_argument(
         "--autopilot", default="ardupilot", help="copter only: ardupilot (GUIDED) or px4"
@@ -141,6 +171,41 @@ def _parser():
     faults.add_argument("--frozen", action="store_true", help="telemetry never updates")
     faults.add_argument("--deny-arming", action="store_true", help="every pre-arm check fails")
     faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot once after S seconds")
+    autopilot = p_board.add_argument_group("autopilot behaviour (rover, copter)")
+    autopilot.add_argument(
+        "--position-delay",
+        type=float,
+        metavar="S",
+        help="no position estimate for S seconds after boot and after a reboot: arming "
+        "denied ('PreArm: Need Position Estimate'), no position streamed (default 0)",
+    )
+    autopilot.add_argument(
+        "--gcs-failsafe",
+        metavar="ACTION",
+        help="when GCS heartbeats stop (5 s; PX4 10 s) while armed in GUIDED/OFFBOARD: "
+        "rover hold (default), rtl or none; copter land (ArduPilot default), rtl or none "
+        "(PX4 default)",
+    )
+    autopilot.add_argument(
+        "--rtl-altitude",
+        type=float,
+        metavar="M",
+        help="copter: height RTL climbs to before returning home (default 5)",
+    )
+    autopilot.add_argument(
+        "--steering",
+        help="rover: skid (default; turns on the spot) or car (Ackermann: |yaw rate| <= "
+        "|speed| / minimum turning radius)",
+    )
+    autopilot.add_argument(
+        "--wheelbase", type=float, metavar="M", help="rover --steering car: L (default 0.3)"
+    )
+    autopilot.add_argument(
+        "--steering-max",
+        type=float,
+        metavar="RAD",
+        help="rover --steering car: maximum steering angle in radians (default 0.5236, 30 deg)",
+    )
     p_bench = sub.add_parser("bench", help="run a benchmark (medians, same-run baseline)")
     p_bench.add_argument("name", help=f"one of: {', '.join(BENCHMARKS)}")
     p_bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -206,6 +271,7 @@ def main(argv=None) -> int:
                     out=args.out,
                     signing_key_file=args.signing_key,
                     faults=args.board_fault,
+                    on_link_recovery=args.on_link_recovery,
                 )
             printer = _print_run
         elif args.command in ("run", "plan"):
@@ -234,6 +300,9 @@ def main(argv=None) -> int:
             print(f"report: {payload['report']}")
     if args.command in ("run", "plan") and args.meshcat and sys.stdin.isatty():
         input("Meshcat is serving; press Enter to exit. ")
+    if payload.get("failed"):  # a hardware session that did not end as it must
+        print(f"modelfirst: session failed: {payload['failed']}", file=sys.stderr)
+        return 1
     return 130 if payload.get("interrupted_at_s") is not None else 0  # 128 + SIGINT
 
 

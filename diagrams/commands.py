@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import tempfile
@@ -153,7 +154,15 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
 
 
 def hw_command(
-    name, pairs=(), *, connect=None, duration=None, out=None, signing_key_file=None, faults=()
+    name,
+    pairs=(),
+    *,
+    connect=None,
+    duration=None,
+    out=None,
+    signing_key_file=None,
+    faults=(),
+    on_link_recovery="hold",
 ):
     """``modelfirst hw``: a scenario through the MAVLink bridge, in real time.
 
@@ -161,14 +170,22 @@ def hw_command(
     (``modelfirst simboard``) on a free loopback port, so every session can be
     rehearsed with the timing of a real link; ``faults`` go to that board (see
     :func:`start_simulated_board`). While it runs, a status line (phase, link,
-    loop rate, jitter) and the autopilot's STATUSTEXT messages go to stderr. At the end,
-    on an error or on Ctrl-C the vehicle is stopped safely as its profile requires
+    loop rate, jitter) and the autopilot's STATUSTEXT messages go to stderr; a link
+    lost in ACTIVE comes back under ``on_link_recovery`` (``"hold"``: brake and wait for
+    the end; ``"resume"``; the mission's clock is paused while the link is down). At the
+    end, on an error or on Ctrl-C the vehicle is stopped as its profile requires and
+    the stop is confirmed by the autopilot's own messages
     (:func:`modelfirst.hw.session.safe_stop`; rover, motor: zero command, then disarm;
-    copter: LAND, never a disarm in the air);
-    the .tlog is flushed message by message, so it survives an interruption.
+    copter: LAND, then the autopilot's disarm on the ground) — unless the autopilot
+    had taken over (phase OVERRIDDEN): then nothing is sent and the vehicle is left to
+    it. The payload says ``stop_confirmed``, ``armed_at_end`` (the autopilot's last
+    heartbeat), ``stop`` (the details) and ``failed`` (why the session did not do its
+    job: the stop not confirmed, the autopilot took over, ACTIVE never reached; None
+    when it did). The .tlog is flushed message by message, so it survives an
+    interruption.
     """
     from modelfirst.hw.link import MavlinkLink, load_signing_key
-    from modelfirst.hw.session import HardwareLink, safe_stop, vehicle_profile
+    from modelfirst.hw.session import HardwareLink, end_session, never_active, vehicle_profile
 
     scenario = get_scenario(name)
     if scenario.kind != "hw":
@@ -178,25 +195,36 @@ def hw_command(
     overrides = parse_overrides(pairs)
     if duration is not None:
         overrides["duration"] = str(duration)
-    autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")
+    autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")  # checks overrides
     profile = vehicle_profile(scenario.vehicle, autopilot)  # for the safe stop
+    tlog = str(Path(out) / "session.tlog") if out is not None else None
+    hardware = HardwareLink(connect or "", key, tlog, on_link_recovery)  # checked before a board
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
+        resolved = scenario.resolve(overrides)
+        options = [f"{name.replace('_', '-')}={resolved[name]}" for name in scenario.board_options]
         board, connect = start_simulated_board(
-            scenario.vehicle, autopilot, signing_key_file, faults
+            scenario.vehicle, autopilot, signing_key_file, [*options, *faults]
         )
     elif faults:
         raise ValueError("--board-fault needs the simulated board (no --connect)")
-    tlog = str(Path(out) / "session.tlog") if out is not None else None
     session = cli_session(meshcat=False)
-    session.hardware = HardwareLink(connect, key, tlog)
+    session.hardware = dataclasses.replace(hardware, url=connect)
     try:
         params, result = scenario.run(overrides, session=session)
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
-        safe_stop(session.link or MavlinkLink(connect, signing_key=key), profile)
+        vehicle = session.vehicle
+        stop = end_session(session.link or MavlinkLink(connect, signing_key=key), profile, vehicle)
+        print(f"stop: {stop.reason} ({stop.elapsed_s:.1f} s)", file=sys.stderr, flush=True)
         if board is not None:
             board.terminate()
             board.wait(timeout=10)
+    if stop.left_to_autopilot:
+        failed = stop.reason
+    elif not stop.confirmed:
+        failed = f"stop not confirmed: {stop.reason}"
+    else:
+        failed = never_active(vehicle)
     payload = {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -205,6 +233,10 @@ def hw_command(
         "connection": connect,
         "simulated_board": board is not None,
         "interrupted_at_s": session.interrupted_at,  # Ctrl-C: what ran is reported
+        "stop_confirmed": stop.confirmed,
+        "armed_at_end": stop.armed_at_end,
+        "stop": stop.as_dict(),
+        "failed": failed,
     }
     _save_arrays(out, result.arrays)
     return _finish(payload, out, result.figures)

@@ -51,6 +51,7 @@ class Scenario:
     kind = property(lambda self: self.entry.kind)
     analyze = property(lambda self: self.entry.analyze)
     vehicle = property(lambda self: self.entry.vehicle)
+    board_options = property(lambda self: self.entry.board_options)
 
     def _implementation(self) -> tuple[Callable, Callable | None]:
         importlib.import_module(f"{__package__}.scenarios.{self.entry.module}")

@@ -121,6 +121,7 @@ class MavlinkBridge(LeafSystem):
         setpoint_rate: float = 20.0,
         receive_period: float = 0.01,
         link_loss_heartbeats: int = 4,
+        on_link_recovery: str = "hold",
         target_system: int = 1,
         target_component: int = 1,
         on_statustext=None,
@@ -134,6 +135,7 @@ class MavlinkBridge(LeafSystem):
             profile,
             target=(target_system, target_component),
             link_loss_heartbeats=link_loss_heartbeats,
+            on_link_recovery=on_link_recovery,
         )
         self.clock = clock
         self.on_statustext = on_statustext
@@ -175,6 +177,12 @@ class MavlinkBridge(LeafSystem):
             "telemetry",
             len(TELEMETRY_FIELDS),
             lambda context, out: out.SetFromVector(self.vehicle_state(context).telemetry),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "active_time",
+            1,
+            lambda context, out: out.SetFromVector([self.vehicle_state(context).active_time]),
             prerequisites_of_calc=ticket,
         )
 

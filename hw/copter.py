@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from modelfirst.hw.machine import Phase, Profile, VehicleState, command_long
+from modelfirst.hw.machine import STOP_TIMEOUT, Phase, Profile, VehicleState, command_long
 from modelfirst.hw.protocol import (
     ATTITUDE_YAW_RATE_MASK,
     AUTOPILOTS,
@@ -43,6 +43,7 @@ from modelfirst.systems.validation import check_choice, check_positive
 
 CONTROLS = ("velocity", "attitude")
 TAKEOFF_REACHED = 0.95  # fraction of the take-off altitude that ends TAKEOFF
+LAND_DESCENT_SPEED = 0.5  # [m/s] the slowest descent of the autopilots' LAND
 
 
 def _copter_rates() -> dict[str, float]:
@@ -154,7 +155,7 @@ class CopterProfile(Profile):
 
     def advance(self, vehicle, land):
         phase = vehicle.phase
-        if land and phase in (Phase.TAKEOFF, Phase.ACTIVE, Phase.OVERRIDDEN):
+        if land and phase in (Phase.TAKEOFF, Phase.ACTIVE, Phase.HOLD):
             return Phase.LANDING
         if phase == Phase.TAKEOFF:
             altitude = -vehicle.telemetry[T["down"]]
@@ -183,3 +184,14 @@ class CopterProfile(Profile):
         disarms after touch-down)."""
         params = set_mode_params(self.autopilot, self.land_mode)
         return [command_long(target, M.MAV_CMD_DO_SET_MODE, *params)]
+
+    def stopped(self, armed, mode):
+        """Landed: in the land mode and disarmed by the autopilot after touch-down."""
+        return not armed and mode == self.land_mode
+
+    def stop_timeout(self, vehicle):
+        """:data:`~modelfirst.hw.machine.STOP_TIMEOUT` plus the time to descend from the
+        last altitude seen at :data:`LAND_DESCENT_SPEED` (the autopilot's final descent,
+        ArduPilot LAND_SPEED 0.5 m/s by default; faster higher up, so this bounds it)."""
+        altitude = 0.0 if vehicle is None else -float(vehicle.telemetry[T["down"]])
+        return STOP_TIMEOUT + max(np.nan_to_num(altitude), 0.0) / LAND_DESCENT_SPEED

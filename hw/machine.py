@@ -28,9 +28,16 @@ given up after :data:`INTERVAL_TRIES` unanswered requests. A profile that pre-st
 ``link_loss_heartbeats`` seconds without a heartbeat (heartbeats come at 1 Hz) the
 phase is LINK_LOST; when heartbeats return the machine goes back where it was only if
 the vehicle is still armed (a copter that was landing and is disarmed: LANDED), and it
-never re-arms by itself. If the autopilot leaves the guided mode on its own (its
-failsafe, the pilot) the phase becomes OVERRIDDEN and the machine does not take
-control back.
+never re-arms by itself. A link lost in ACTIVE comes back under an explicit policy,
+``on_link_recovery``: ``"hold"`` (the default) enters HOLD — the profile's brake setpoint
+(zero velocity) streams and the machine waits for the session's end — and ``"resume"``
+goes back to ACTIVE (a mission driven by the machine's ``active_time`` then resumes
+where it paused, not where a wall clock has run to: the time in ACTIVE counts up to one
+heartbeat period after the last heartbeat heard, so the few seconds before a loss is
+declared, flown blind, are flown again rather than skipped). If the autopilot leaves the guided
+mode on its own (its failsafe, the pilot) in TAKEOFF, ACTIVE, LANDING or HOLD, the phase
+becomes OVERRIDDEN, which is final: no setpoint, mode, landing or arming request
+follows, and the session's end leaves the vehicle to the autopilot.
 
 The heartbeat means the controller is healthy (the MAVLink guide): it goes out only
 while :func:`command_fault` is NONE. When a fault begins in ACTIVE the profile's brake
@@ -76,7 +83,8 @@ class Phase(enum.IntEnum):
     TAKEOFF = 5
     LANDING = 6
     LANDED = 7
-    OVERRIDDEN = 8  # the autopilot left the guided mode by itself
+    OVERRIDDEN = 8  # the autopilot left the guided mode by itself: final for the session
+    HOLD = 9  # back after a link loss under on_link_recovery="hold": brake, wait for the end
 
 
 class CommandFault(enum.IntEnum):
@@ -90,9 +98,13 @@ class CommandFault(enum.IntEnum):
 BRAKE_TIME = 0.3  # [s] of the profile's brake setpoint when a command fault begins
 FLOAT32_MAX = float(np.finfo(np.float32).max)  # a larger command cannot be packed
 INTERVAL_TRIES = 3  # MAV_CMD_SET_MESSAGE_INTERVAL requests sent before one is given up
+HEARTBEAT_PERIOD = 1.0  # [s] between two heartbeats, ours and the autopilot's
 REQUEST_PERIOD = 1.0  # [s] between two sends of a request that is not yet accepted
 INTERVAL_PERIOD = 0.5  # [s] between two message-interval requests
 STATUSTEXT_KEPT = 20  # STATUSTEXT messages kept in the state (the last ones)
+LINK_RECOVERY = ("hold", "resume")  # what ACTIVE becomes when a lost link comes back
+CONTROLLED = (Phase.TAKEOFF, Phase.ACTIVE, Phase.LANDING, Phase.HOLD)  # in the guided mode
+STOP_TIMEOUT = 10.0  # [s] a safe stop waits this long (plus a copter's landing) to be confirmed
 
 LINK_STATUS_FIELDS = (
     "connected",
@@ -163,6 +175,7 @@ class VehicleState:
     fault_since: float = np.inf  # when the current command fault began
     outbox: tuple = ()  # the COMMAND_LONG messages the last update decided to send
     updated_at: float = -np.inf  # the ``now`` of the last update
+    active_time: float = 0.0  # [s] in ACTIVE with the link up: a mission's clock (module text)
     rejected_frames: int = 0  # the link's count at the last update (set by its owner)
     messages_lost: int = 0  # the link's sequence-number gaps at the last update (idem)
 
@@ -267,6 +280,16 @@ class Profile:
         :func:`modelfirst.hw.session.safe_stop`): by default, disarm."""
         return [command_long(target, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)]
 
+    def stopped(self, armed: bool, mode: int) -> bool:
+        """Whether a heartbeat (``armed``, custom ``mode``) shows the safe stop done
+        (default: disarmed)."""
+        return not armed
+
+    def stop_timeout(self, vehicle: VehicleState | None) -> float:
+        """[s] how long the safe stop waits for its confirmation (default
+        :data:`STOP_TIMEOUT`); ``vehicle``: the bridge's last state, if any."""
+        return STOP_TIMEOUT
+
 
 @dataclass(frozen=True)
 class BridgeMachine:
@@ -280,11 +303,15 @@ class BridgeMachine:
         (system, component) of the autopilot: its heartbeats count, requests go to it.
     link_loss_heartbeats : float
         Heartbeats missed (so seconds: they come at 1 Hz) before the link is lost.
+    on_link_recovery : str
+        What a link lost in ACTIVE comes back to: ``"hold"`` (HOLD: brake and wait for
+        the end) or ``"resume"`` (ACTIVE again).
     """
 
     profile: Profile
     target: tuple[int, int] = (1, 1)
     link_loss_heartbeats: float = 4
+    on_link_recovery: str = "hold"
 
     def __post_init__(self):
         if not isinstance(self.profile, Profile):
@@ -297,6 +324,7 @@ class BridgeMachine:
             raise ValueError(f"target must be (system, component) in 0..255; found {target}")
         object.__setattr__(self, "target", target)
         check_positive("link_loss_heartbeats", self.link_loss_heartbeats)
+        check_choice("on_link_recovery", self.on_link_recovery, LINK_RECOVERY)
 
     # --- inputs -> state and requests -------------------------------------------------
 
@@ -358,6 +386,8 @@ class BridgeMachine:
         elif not vehicle.command_fault:
             vehicle.fault_since = now
         vehicle.command_fault = fault
+        if vehicle.phase == Phase.ACTIVE and np.isfinite(vehicle.updated_at):
+            vehicle.active_time += now - vehicle.updated_at  # since the last update
         vehicle.updated_at = now
         requests = self._advance(vehicle, now, land)
         vehicle.outbox = tuple(command_long(self.target, *request) for request in requests)
@@ -384,8 +414,14 @@ class BridgeMachine:
     def _advance(self, vehicle: VehicleState, now: float, land: bool) -> list[tuple]:
         """The phase transitions (in place); returns the requests ``(command, p1, ...)``
         due now."""
+        if vehicle.phase == Phase.OVERRIDDEN:  # final: the autopilot has the vehicle
+            return []
         if now - vehicle.last_heartbeat > self.link_loss_heartbeats:
             if vehicle.phase not in (Phase.WAIT_HEARTBEAT, Phase.LINK_LOST):
+                if vehicle.phase == Phase.ACTIVE:  # the mission's clock: credited only up to
+                    # the heartbeat that did not come (what was flown blind is flown again)
+                    blind = now - vehicle.last_heartbeat - HEARTBEAT_PERIOD
+                    vehicle.active_time = max(vehicle.active_time - max(blind, 0.0), 0.0)
                 vehicle.lost_from = vehicle.phase
                 _enter(vehicle, Phase.LINK_LOST, now)
             return []
@@ -395,7 +431,10 @@ class BridgeMachine:
             # Recovery never re-arms by itself: back where it was only if still armed.
             if phase == Phase.LINK_LOST and vehicle.ever_armed:
                 if vehicle.armed:
-                    _enter(vehicle, vehicle.lost_from, now)
+                    back = vehicle.lost_from
+                    if back == Phase.ACTIVE and self.on_link_recovery == "hold":
+                        back = Phase.HOLD
+                    _enter(vehicle, back, now)
                 elif vehicle.lost_from == Phase.LANDING:
                     _enter(vehicle, Phase.LANDED, now)
                 return []
@@ -404,8 +443,9 @@ class BridgeMachine:
             _enter(vehicle, Phase.ARM, now)
         if vehicle.phase == Phase.ARM and vehicle.armed:
             _enter(vehicle, profile.after_arming(), now)
-        if vehicle.phase == Phase.ACTIVE and not profile.mode_ok(vehicle):
+        if vehicle.phase in CONTROLLED and not profile.mode_ok(vehicle):
             _enter(vehicle, Phase.OVERRIDDEN, now)
+            return []
         _enter(vehicle, profile.advance(vehicle, land), now)
         # PX4 wants a setpoint stream before it accepts OFFBOARD: no request until then.
         streaming = (
@@ -461,6 +501,8 @@ class BridgeMachine:
             return None
         if vehicle.phase == Phase.ACTIVE:
             return profile.setpoint(command, vehicle, now, self.target)
+        if vehicle.phase == Phase.HOLD:
+            return profile.brake_setpoint(vehicle, now, self.target)
         if profile.prestream_time > 0 and vehicle.phase in (Phase.SET_MODE, Phase.ARM):
             return profile.stop_setpoint(vehicle, now, self.target)
         return None

@@ -33,8 +33,8 @@ ARDUPILOT = "ardupilot"
 PX4 = "px4"
 AUTOPILOTS = (ARDUPILOT, PX4)
 
-ROVER_HOLD, ROVER_GUIDED = 4, 15
-COPTER_STABILIZE, COPTER_GUIDED, COPTER_LOITER, COPTER_LAND = 0, 4, 5, 9
+ROVER_HOLD, ROVER_RTL, ROVER_GUIDED = 4, 11, 15
+COPTER_STABILIZE, COPTER_GUIDED, COPTER_LOITER, COPTER_RTL, COPTER_LAND = 0, 4, 5, 6, 9
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -45,6 +45,7 @@ def px4_mode(main: int, sub: int = 0) -> int:
 PX4_POSCTL = px4_mode(3)
 PX4_LOITER = px4_mode(4, 3)
 PX4_LAND = px4_mode(4, 6)
+PX4_RTL = px4_mode(4, 5)  # AUTO.RTL: main mode AUTO, sub mode AUTO_RTL
 PX4_OFFBOARD = px4_mode(6)
 
 

@@ -39,6 +39,7 @@ class Session:
     )
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
     link: object = None  # the MavlinkLink a hardware scenario opened (`modelfirst hw` closes it)
+    vehicle: object = None  # a hardware scenario's bridge state at its end (for the safe stop)
     idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
     interrupted_at: float | None = None  # [s] simulated time a real-time run was stopped (Ctrl-C)
     _last: int = field(default=-1, repr=False)

@@ -218,3 +218,41 @@ def test_controller_configuration_errors():
         ValueError, match=r"Incompatible dimensions of Ki; expected \(1, 1\) but found \(1, 2\)"
     ):
         ServoStateFeedback([[1.0]], [[1.0, 2.0]], [[1.0]])
+
+
+def test_a_car_follows_the_square_with_arcs_it_can_fly():
+    """The waypoint follower's car mode on a rover that cannot turn on the spot: every
+    command respects |ω| ≤ v / R_min, and each corner is passed in order no farther than
+    the arc tangent to both legs, R (√2 − 1)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput
+
+    from modelfirst.diagrams.scenarios.hardware import corners_in_order
+    from modelfirst.systems.controllers import WaypointFollower
+    from modelfirst.systems.plants import Ackermann, MakeYawRateCar
+
+    car = Ackermann()
+    radius = car.min_turning_radius
+    corners = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]])
+    builder = DiagramBuilder()
+    follower = builder.AddSystem(
+        WaypointFollower(corners, v_max=0.3, period=0.01, min_turn_radius=radius)
+    )
+    rover = builder.AddSystem(MakeYawRateCar(car))
+    builder.Connect(rover.GetOutputPort("pose"), follower.GetInputPort("pose"))
+    builder.Connect(follower.GetOutputPort("command"), rover.GetInputPort("command"))
+    poses = LogVectorOutput(rover.GetOutputPort("pose"), builder, 0.01)
+    commands = LogVectorOutput(follower.GetOutputPort("command"), builder, 0.01)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    Simulator(diagram, context).AdvanceTo(20.0)
+    pose, command = poses.FindLog(context).data().T, commands.FindLog(context).data().T
+    assert np.all(np.abs(command[:, 1]) <= np.abs(command[:, 0]) / radius + 1e-12)
+    assert np.all((command[:, 0] == 0.3) | (command[:, 0] == 0.0))  # never a turn on the spot
+    passed = corners_in_order(pose, corners, tolerance=0.35)
+    assert np.all(passed[:3] <= radius * (np.sqrt(2) - 1) + 0.01)
+    assert passed[-1] <= 0.05 and np.linalg.norm(pose[-1, :2]) <= 0.05  # ends at the start
+    # Through the autopilot's own limit the skid follower would turn on the spot: not at all.
+    assert car.limit_yaw_rate(0.0, 1.5) == 0.0
+    assert car.limit_yaw_rate(0.3, 1.5) == pytest.approx(0.3 / radius)

@@ -20,6 +20,7 @@ from modelfirst.hw.machine import INTERVAL_TRIES, LINK_STATUS_FIELDS, CommandFau
 from modelfirst.hw.probe import StepTimer
 from modelfirst.hw.protocol import (
     COPTER_GUIDED,
+    PX4_LAND,
     PX4_LOITER,
     PX4_OFFBOARD,
     ROVER_GUIDED,
@@ -32,6 +33,7 @@ from modelfirst.hw.protocol import (
     set_mode_params,
 )
 from modelfirst.hw.rover import RoverProfile
+from modelfirst.hw.session import end_session
 from modelfirst.hw.simboard import HOME, CopterBoard, Faults, RoverBoard
 from modelfirst.hw.telemetry import TELEMETRY_FIELDS, decode_telemetry
 
@@ -103,6 +105,10 @@ def rig(tmp_path):
     for board, link in made:
         board.stop()
         link.close()
+
+
+def tlog_of(r):
+    return r.bridge.link.log.path
 
 
 def phase(log):
@@ -336,6 +342,23 @@ def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
     assert phase(r.log) == Phase.LINK_LOST and not r.board.armed
 
 
+def test_after_a_blackout_the_rover_holds_still_and_does_not_resume(rig):
+    r = rig()
+    r.simulator.AdvanceTo(3.0)
+    assert phase(r.log) == Phase.ACTIVE and r.board.command_value[0] == pytest.approx(0.3)
+    active = r.bridge.vehicle_state(r.context).active_time
+    r.board.faults.drop_rate = 1.0  # silent for 5 s: the board keeps its GUIDED target
+    r.simulator.AdvanceTo(8.5)
+    assert phase(r.log) == Phase.LINK_LOST
+    # The mission's clock stopped one heartbeat period after the last heartbeat heard.
+    assert r.bridge.vehicle_state(r.context).active_time <= active + 1.0 + 0.05
+    r.board.faults.drop_rate = 0.0
+    r.simulator.AdvanceTo(11.0)
+    assert phase(r.log) == Phase.HOLD and r.board.armed  # still GUIDED, still armed
+    assert np.all(r.board.command_value == 0.0)  # braked: zero velocity, not the command
+    assert "HOLD" in Phase(int(r.log()[-1, 7])).name
+
+
 def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
@@ -357,6 +380,32 @@ def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     # and the bridge does not take control back.
     assert r.board.mode == ROVER_HOLD and phase(r.log) == Phase.OVERRIDDEN
     assert "GCS failsafe: no heartbeat from the GCS" in r.board.statustexts
+    # The session's end leaves the vehicle to the autopilot: nothing sent, still armed.
+    stop = end_session(r.bridge.link, r.bridge.profile, r.bridge.vehicle_state(r.context))
+    assert stop.left_to_autopilot and not stop.confirmed and stop.sends == 0
+    assert r.board.armed and r.board.mode == ROVER_HOLD
+    replay = mavutil.mavlink_connection(str(tlog_of(r)))
+    sent = []
+    while (message := replay.recv_match(type="COMMAND_LONG")) is not None:
+        sent.append((message.command, message.param1))
+    assert (M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) not in sent  # no disarm, ever
+    assert sent.count((M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)) >= 1  # the session's arming
+
+
+def test_the_session_end_is_confirmed_by_the_board_or_reported_unconfirmed(rig):
+    r = rig()
+    r.simulator.AdvanceTo(2.0)
+    assert phase(r.log) == Phase.ACTIVE and r.board.armed
+    stop = end_session(r.bridge.link, r.bridge.profile, r.bridge.vehicle_state(r.context))
+    assert stop.confirmed and stop.acknowledged and stop.armed_at_end is False
+    assert not r.board.armed and stop.mode_at_end == r.board.mode
+    r = rig()
+    r.simulator.AdvanceTo(2.0)
+    r.board.faults.drop_rate = 1.0  # from now on nothing the board sends arrives
+    stop = end_session(r.bridge.link, r.bridge.profile, None, timeout=2.0)
+    assert not stop.confirmed and stop.sends >= 2
+    assert stop.reason == "no COMMAND_ACK accepting the stop within 2 s"
+    assert not r.board.armed  # it did disarm: only the confirmation was lost
 
 
 def test_a_command_beyond_float32_is_a_fault_not_a_crash(rig):
@@ -488,6 +537,9 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
     report = json.loads(captured.out)
     m = report["metrics"]
     assert report["simulated_board"] and m["corners_reached"] == 4 and m["link_losses"] == 0
+    # Stopped as the board itself says: the disarm acknowledged, a disarmed heartbeat.
+    assert report["stop_confirmed"] and report["armed_at_end"] is False
+    assert report["failed"] is None and "stop: confirmed: disarmed (mode 15)" in captured.err
     status = [line for line in captured.err.splitlines() if " ACTIVE " in line]
     assert len(status) >= 5 and all("link=up armed=1" in line for line in status)
     assert "COMMAND=" not in captured.err and "SEND_ERRORS" not in captured.err
@@ -528,6 +580,7 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
     stdout, _ = process.communicate(timeout=60)
     assert process.returncode == 130
     report = json.loads(stdout)
+    assert report["stop_confirmed"] and report["armed_at_end"] is False  # waited for it
     assert 0.0 < report["interrupted_at_s"] < 16.0  # after the start, before the end
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[0] > 100 and arrays["link_status"].shape[1] == 13
@@ -801,7 +854,8 @@ def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
     hw = ["hw", "copter-velocity", *short, "--set", "autopilot=px4", "--duration", "22"]
     assert main([*hw, "--json"]) == 0
     captured = capsys.readouterr()
-    flown = json.loads(captured.out)["metrics"]
+    payload = json.loads(captured.out)
+    flown = payload["metrics"]
     for m in (simulated, flown):
         assert m["yaw_turn_rad"] == pytest.approx(0.5 * 3.0, abs=0.06)  # ψ̇ 0.5 rad/s for 3 s
         assert m["square_closure_m"] < 0.1  # ∫v = ∫v_cmd once the velocity loop settles
@@ -810,7 +864,8 @@ def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
     # (1 s legs leave the velocity loop's lag, τ ≈ 0.6 s, in the error of both).
     assert flown["velocity_error_rms"] == pytest.approx(simulated["velocity_error_rms"], abs=0.05)
     assert flown["max_altitude_m"] == pytest.approx(simulated["max_altitude_m"], abs=0.1)
-    assert not flown["armed_at_end"] and flown["link_losses"] == 0
+    assert payload["stop_confirmed"] and payload["armed_at_end"] is False  # the board says
+    assert payload["stop"]["mode_at_end"] == PX4_LAND and flown["link_losses"] == 0
     assert "Land complete, disarmed" in flown["statustext"]
     assert "LANDED" in captured.err and "loop=" in captured.err  # the live status lines
 
@@ -821,9 +876,73 @@ def test_board_faults_reach_the_simulated_board_process(capsys):
     from modelfirst.diagrams.cli import main
 
     hw = ["hw", "rover-square", "--duration", "4", "--board-fault", "deny-arming", "--json"]
-    assert main(hw) == 0
-    m = json.loads(capsys.readouterr().out)["metrics"]
-    assert m["distance_m"] == 0.0 and not m["armed_at_end"]  # never armed, never moved
+    assert main(hw) == 1  # a session that never flew fails, and says why
+    captured = capsys.readouterr()
+    payload = json.loads(captured.out)
+    m = payload["metrics"]
+    assert m["distance_m"] == 0.0 and m["active_time_s"] == 0.0  # never armed, never moved
+    assert m["corners_reached"] == 0 and m["max_corner_error_m"] is None  # NaN: not driven
     assert "PreArm: check failed (injected fault)" in m["statustext"]
+    assert payload["stop_confirmed"] and payload["armed_at_end"] is False
+    assert payload["failed"].startswith("never reached ACTIVE (phase ARM, ")
+    assert "last autopilot message: 'PreArm: check failed (injected fault)'" in payload["failed"]
+    assert "session failed: never reached ACTIVE" in captured.err
+    # An EKF that never converges: the autopilot's own reason is what the session reports.
+    slow = ["hw", "rover-square", "--duration", "3", "--board-fault", "position-delay=100"]
+    assert main([*slow, "--json"]) == 1
+    payload = json.loads(capsys.readouterr().out)
+    assert "'Arm: Need Position Estimate'" in payload["failed"]
+    assert payload["metrics"]["active_time_s"] == 0.0 and payload["stop_confirmed"]
     assert main(["hw", "rover-square", "--board-fault", "drop-rate=2"]) == 2
     assert "drop_rate must be in [0, 1]; found 2.0" in capsys.readouterr().err
+
+
+def test_a_serial_link_over_a_pseudo_terminal_sends_and_receives():
+    """``DEVICE,BAUD`` (a telemetry radio, the autopilot's USB port) goes through pyserial;
+    a pseudo-terminal pair stands for the cable, the test holds the autopilot's end."""
+    import os
+    import select
+    import tty
+
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    link = MavlinkLink(f"{os.ttyname(slave)},57600")
+    try:
+        link.send("heartbeat", M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        parser, received = ardupilotmega.MAVLink(None), []
+        for _ in range(50):  # bounded: each wait ends when bytes arrive (or after 1 s)
+            if received or not select.select([master], [], [], 1.0)[0]:
+                break
+            received += parser.parse_buffer(os.read(master, 1024)) or []
+        assert [m.get_type() for m in received] == ["HEARTBEAT"]
+        assert received[0].type == M.MAV_TYPE_GCS and received[0].get_srcSystem() == 255
+        autopilot = ardupilotmega.MAVLink(None, srcSystem=1, srcComponent=1)
+        rover = autopilot.heartbeat_encode(M.MAV_TYPE_GROUND_ROVER, 3, 0, ROVER_GUIDED, 4)
+        os.write(master, rover.pack(autopilot))
+        messages = []
+        for _ in range(50):
+            if messages or not select.select([slave], [], [], 1.0)[0]:
+                break
+            messages = link.poll()
+        assert [(m.get_type(), m.custom_mode) for m in messages] == [("HEARTBEAT", ROVER_GUIDED)]
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_car_steered_rover_flies_the_square_through_its_board(capsys):
+    """`--set steering=car`: the board is car-steered (it cannot turn on the spot) and the
+    follower flies arcs within its turning radius; all four corners, reached in order."""
+    import json
+
+    from modelfirst.diagrams.cli import main
+
+    hw = ["hw", "rover-square", "--set", "steering=car", "--duration", "18", "--json"]
+    assert main(hw) == 0
+    payload = json.loads(capsys.readouterr().out)
+    m = payload["metrics"]
+    assert m["corners_reached"] == 4 and m["max_corner_error_m"] < 0.1 + 0.52 * (2**0.5 - 1)
+    assert payload["stop_confirmed"] and payload["armed_at_end"] is False

@@ -16,7 +16,9 @@ from modelfirst.hw.machine import (
     HEARTBEAT,
     INTERVAL_TRIES,
     LINK_STATUS_FIELDS,
+    REQUEST_PERIOD,
     STATUSTEXT_KEPT,
+    STOP_TIMEOUT,
     BridgeMachine,
     CommandFault,
     Phase,
@@ -36,7 +38,7 @@ from modelfirst.hw.protocol import (
     M,
 )
 from modelfirst.hw.rover import RoverProfile
-from modelfirst.hw.session import PROFILES, safe_stop, vehicle_profile
+from modelfirst.hw.session import PROFILES, left_to_autopilot, safe_stop, vehicle_profile
 from modelfirst.hw.telemetry import TELEMETRY_INDEX
 
 SET_MODE, ARM = M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM
@@ -134,7 +136,7 @@ def test_the_machine_profiles_and_safe_stop_import_no_drake_and_open_no_socket()
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "import test_hw_machine as t\n"
         "t.active_rover()\n"
-        "t.test_safe_stop_sends_the_profile_messages_three_times_then_closes()\n"
+        "t.test_the_safe_stop_is_confirmed_by_the_ack_and_a_disarmed_heartbeat()\n"
         "print('DRAKE', sorted(m for m in sys.modules if m.split('.')[0] == 'pydrake'))\n"
     )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
@@ -263,7 +265,35 @@ def test_link_lost_after_the_heartbeats_and_recovered_if_still_armed():
     assert d.setpoint([0.3, 0.2]) is None  # no setpoints while lost
     assert d.step(at=8.0) == []  # nothing is requested either
     d.step(heartbeat(ROVER_GUIDED, armed=True), at=8.25)
-    assert d.phase == Phase.ACTIVE and d.setpoint([0.3, 0.2]) is not None
+    # The default policy holds: zero velocity, whatever the controller asks, until the end.
+    assert d.phase == Phase.HOLD and d.status("connected") == 1.0
+    for k in range(5):
+        assert d.step(heartbeat(ROVER_GUIDED, armed=True), at=8.5 + k) == []
+        hold = d.setpoint([0.3, 0.2])
+        assert d.phase == Phase.HOLD and hold[0] == "set_position_target_local_ned"
+        assert not any(hold[9:12]) and hold[-1] == 0.0  # vx, vy, vz and yaw rate zero
+
+
+def test_resume_after_a_link_loss_is_explicit_and_the_mission_clock_pauses():
+    d = Drive(quiet(RoverProfile), on_link_recovery="resume")
+    d.step(heartbeat(ROVER_HOLD), at=0.0)
+    d.step(ack(SET_MODE), heartbeat(ROVER_GUIDED), at=0.25)
+    d.step(ack(ARM), heartbeat(ROVER_GUIDED, armed=True), at=0.5)
+    assert d.phase == Phase.ACTIVE and d.vehicle.active_time == 0.0
+    for k in range(1, 9):  # ACTIVE until 2.5 s, heartbeats stop after 0.5 s
+        d.step(at=0.5 + 0.25 * k)
+    assert d.phase == Phase.ACTIVE and d.vehicle.active_time == pytest.approx(2.0)
+    d.step(at=4.75)  # lost: credited only up to 1 s after the last heartbeat (0.5 s)
+    assert d.phase == Phase.LINK_LOST and d.vehicle.active_time == pytest.approx(1.0)
+    for k in range(8):  # 6 s down: the clock does not move
+        d.step(at=5.0 + k * 0.75)
+    assert d.vehicle.active_time == pytest.approx(1.0)
+    d.step(heartbeat(ROVER_GUIDED, armed=True), at=11.0)
+    assert d.phase == Phase.ACTIVE and d.setpoint([0.3, 0.2])[9] == 0.3
+    d.step(heartbeat(ROVER_GUIDED, armed=True), at=12.0)
+    assert d.vehicle.active_time == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="unknown on_link_recovery 'retry'; valid: hold, resume"):
+        BridgeMachine(RoverProfile(), on_link_recovery="retry")
 
 
 def test_recovery_never_rearms():
@@ -292,6 +322,33 @@ def test_the_autopilot_leaving_guided_overrides_for_good():
     for k in range(4):  # back in GUIDED: still not taken back, nothing requested
         assert d.step(heartbeat(ROVER_GUIDED, armed=True), at=1.25 + k) == []
     assert d.phase == Phase.OVERRIDDEN
+    assert d.step(at=20.0) == [] and d.phase == Phase.OVERRIDDEN  # a link loss changes nothing
+    assert d.step(heartbeat(ROVER_HOLD), at=21.0) == [] and d.phase == Phase.OVERRIDDEN
+
+
+def test_an_override_in_take_off_landing_or_hold_is_final_and_no_land_follows():
+    copter = M.MAV_TYPE_QUADROTOR
+    rtl = 6  # ArduPilot Copter RTL: its GCS failsafe
+    d = ardupilot_copter()  # in TAKEOFF
+    d.step(heartbeat(rtl, armed=True, kind=copter), at=1.0)
+    assert d.phase == Phase.OVERRIDDEN
+    assert d.step(heartbeat(rtl, armed=True, kind=copter), at=2.0, land=True) == []
+    assert d.phase == Phase.OVERRIDDEN and d.setpoint([0.0, 0.0, 0.0, 0.0]) is None
+    d = ardupilot_copter()
+    d.step(ack(TAKEOFF), local_position(-2.0), at=1.0)
+    assert d.step(heartbeat(COPTER_GUIDED, armed=True, kind=copter), at=1.25, land=True) == [
+        SET_MODE
+    ]
+    assert d.phase == Phase.LANDING
+    d.step(heartbeat(rtl, armed=True, kind=copter), at=1.5, land=True)  # RTL while landing
+    assert d.phase == Phase.OVERRIDDEN
+    assert d.step(heartbeat(rtl, armed=True, kind=copter), at=3.0, land=True) == []
+    d = active_rover()
+    d.step(at=5.0)
+    d.step(heartbeat(ROVER_GUIDED, armed=True), at=5.25)
+    assert d.phase == Phase.HOLD
+    d.step(heartbeat(ROVER_HOLD, armed=True), at=5.5)
+    assert d.phase == Phase.OVERRIDDEN and d.setpoint([0.3, 0.2]) is None
 
 
 # --- the copter profile ------------------------------------------------------------------
@@ -504,35 +561,120 @@ def test_link_status_depends_on_the_state_only():
 # --- safe stop and configuration --------------------------------------------------------
 
 
-class RecordingLink:
-    """What :func:`safe_stop` needs of a link: ``send`` and ``close``."""
+class FakeAutopilot:
+    """A link to a scripted autopilot on a fake clock (no socket, no sleeping):
+    ``answer(sent, now)`` returns what it sends back for each message it receives
+    (a lost one: nothing); ``later(now)`` what it sends by itself then."""
 
-    def __init__(self):
-        self.sent, self.closed = [], False
+    def __init__(self, answer, later=lambda now: []):
+        self.now, self.sent, self.inbox, self.closed = 0.0, [], [], False
+        self.answer, self.later = answer, later
+
+    def clock(self):
+        return self.now
+
+    def sleep(self, seconds):
+        self.now += seconds
 
     def send(self, name, *fields):
         assert not self.closed
-        self.sent.append((name, *fields))
+        self.sent.append((self.now, name, *fields))
+        self.inbox += self.answer((name, *fields), self.now)
+
+    def poll(self):
+        messages, self.inbox = self.inbox + self.later(self.now), []
+        return messages
 
     def close(self):
         self.closed = True
 
+    def stop(self, profile, **options):
+        return safe_stop(self, profile, clock=self.clock, sleep=self.sleep, **options)
 
-def test_safe_stop_sends_the_profile_messages_three_times_then_closes():
-    disarm = ("command_long", 1, 1, ARM, 0, *[0.0] * 7)
-    link = RecordingLink()
-    safe_stop(link, RoverProfile())
-    zero = ("set_position_target_local_ned", 0, 1, 1, M.MAV_FRAME_BODY_NED)
-    assert link.closed and len(link.sent) == 6 and link.sent[1::2] == [disarm] * 3
-    assert all(m[:5] == zero and not any(m[9:12]) for m in link.sent[0::2])
-    link = RecordingLink()
-    safe_stop(link, MotorProfile(), target=(3, 1))
-    stop = ("set_actuator_control_target", 0, 0, 3, 1, [0.0] * 8)
-    assert link.sent == [stop, ("command_long", 3, 1, *disarm[3:])] * 3
-    for autopilot, params in (("ardupilot", (1.0, 9.0, 0.0)), ("px4", (1.0, 4.0, 6.0))):
-        link = RecordingLink()
-        safe_stop(link, vehicle_profile("copter", autopilot))  # LAND, never a disarm
-        assert link.sent == [("command_long", 1, 1, SET_MODE, 0, *params, *[0.0] * 4)] * 3
+
+def commands_sent(link):
+    return [m[1:] for m in link.sent if m[1] == "command_long"]
+
+
+def test_the_safe_stop_is_confirmed_by_the_ack_and_a_disarmed_heartbeat():
+    state = {"armed": True}
+
+    def rover(message, now):
+        if message[0] == "command_long" and message[3] == ARM and message[5] == 0:
+            state["armed"] = False
+            return [ack(ARM)]
+        return []
+
+    link = FakeAutopilot(rover, later=lambda now: [heartbeat(15, state["armed"])])
+    result = link.stop(RoverProfile())
+    assert result.confirmed and result.acknowledged and result.sends == 1
+    assert (result.armed_at_end, result.mode_at_end) == (False, 15) and link.closed
+    zero, disarm = [m for m in link.sent if m[1] != "heartbeat"]
+    assert zero[1] == "set_position_target_local_ned" and not any(zero[10:13])
+    assert disarm[1:] == ("command_long", 1, 1, ARM, 0, *[0.0] * 7)
+
+
+def test_a_lost_stop_is_sent_again_every_second_until_acknowledged():
+    received = []
+
+    def lossy(message, now):
+        if message[0] != "command_long":
+            return []
+        received.append(now)
+        return [ack(ARM)] if len(received) == 3 else []  # the first two are lost
+
+    link = FakeAutopilot(lossy, later=lambda now: [heartbeat(15, len(received) < 3)])
+    result = link.stop(MotorProfile())
+    assert result.confirmed and result.sends == 3
+    assert np.diff(received) == pytest.approx([REQUEST_PERIOD] * 2, abs=0.011)
+
+
+def test_an_unanswered_stop_is_not_confirmed_and_says_why():
+    link = FakeAutopilot(lambda message, now: [])
+    result = link.stop(RoverProfile())
+    assert not result.confirmed and result.armed_at_end is None and link.closed
+    assert result.reason == f"no COMMAND_ACK accepting the stop within {STOP_TIMEOUT:g} s"
+    assert result.elapsed_s == pytest.approx(STOP_TIMEOUT, abs=0.02)
+    assert result.sends == pytest.approx(STOP_TIMEOUT / REQUEST_PERIOD, abs=1)
+    beats = [m[0] for m in link.sent if m[1] == "heartbeat"]  # the GCS failsafe stays off
+    assert len(beats) == pytest.approx(STOP_TIMEOUT, abs=1) and max(np.diff(beats)) < 1.01
+    armed = FakeAutopilot(
+        lambda m, now: [ack(ARM)] if m[0] == "command_long" else [],
+        later=lambda now: [heartbeat(15, True)],
+    ).stop(RoverProfile(), timeout=3.0)
+    assert not armed.confirmed and armed.acknowledged and "armed=True mode=15" in armed.reason
+
+
+def test_a_copter_stop_is_land_then_the_autopilots_disarm_never_ours():
+    for autopilot in ("ardupilot", "px4"):
+        profile = vehicle_profile("copter", autopilot)
+        state = {"mode": profile.guided_mode, "landing_since": None}
+
+        def copter(message, now, state=state, profile=profile):
+            if message[0] == "command_long" and message[3] == SET_MODE:
+                state["mode"], state["landing_since"] = profile.land_mode, now
+                return [ack(SET_MODE)]
+            return []
+
+        def beat(now, state=state):
+            since = state["landing_since"]
+            return [heartbeat(state["mode"], since is None or now - since < 6.0)]
+
+        vehicle = VehicleState()
+        vehicle.telemetry[TELEMETRY_INDEX["down"]] = -2.0  # 2 m up: 4 s more to land
+        link = FakeAutopilot(copter, later=beat)
+        result = link.stop(profile, vehicle=vehicle)
+        assert result.confirmed and result.mode_at_end == profile.land_mode
+        assert result.elapsed_s == pytest.approx(6.0, abs=0.02)
+        assert profile.stop_timeout(vehicle) == STOP_TIMEOUT + 2.0 / 0.5
+        assert all(m[3] == SET_MODE for m in commands_sent(link))  # never a disarm
+
+
+def test_left_to_the_autopilot_sends_nothing_and_says_so():
+    vehicle = VehicleState(phase=Phase.OVERRIDDEN, armed=True, mode=6)
+    result = left_to_autopilot(vehicle)
+    assert result.left_to_autopilot and not result.confirmed and result.sends == 0
+    assert result.armed_at_end and "left to the autopilot" in result.reason
 
 
 def test_configuration_errors_name_the_parameter():

@@ -14,11 +14,20 @@ from modelfirst.analysis.response import StepMetrics, step_metrics
 from modelfirst.diagrams.registry import ScenarioResult, register
 from modelfirst.hw.bridge import CopterBridge, MotorBridge, RoverBridge
 from modelfirst.hw.link import MavlinkLink
+from modelfirst.hw.machine import Phase
 from modelfirst.hw.probe import LinkMonitor, WallClockProbe, jitter_stats
 from modelfirst.systems.controllers import DiscretePid, PidConfig
 from modelfirst.systems.controllers.mission import VelocityMission
 from modelfirst.systems.controllers.waypoints import WaypointFollower
-from modelfirst.systems.plants import DcMotor, MakeSimulatedCopter, Plant, Unicycle
+from modelfirst.systems.plants import (
+    Ackermann,
+    DcMotor,
+    MakeSimulatedCopter,
+    MakeYawRateCar,
+    Plant,
+    Unicycle,
+)
+from modelfirst.systems.validation import check_choice
 
 TICK = 0.01  # [s] every periodic event of these diagrams is a multiple of it; the probe's period
 """Sessions are paced tick by tick (``Session.simulate(realtime=TICK)``). Off the grid,
@@ -40,27 +49,50 @@ class _Vehicle:
         hw = session.hardware
         link = MavlinkLink(hw.url, signing_key=hw.signing_key, log=hw.tlog)
         monitor = LinkMonitor(None, self.stamps, TICK, session.progress_stream)
-        self.system = builder.AddSystem(bridge(link, on_statustext=monitor.statustext))
+        self.system = builder.AddSystem(
+            bridge(link, on_statustext=monitor.statustext, on_link_recovery=hw.on_link_recovery)
+        )
         monitor.bridge = self.system
         session.monitor, session.link = monitor, link
         session.idle = lambda root: self.system.idle(self.system.GetMyContextFromRoot(root))
         builder.AddSystem(WallClockProbe(self.stamps, period=TICK))
         self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
 
+    def valid(self, context, t) -> np.ndarray:
+        """Which samples at times ``t`` [s] are real measurements: all on the plant; through
+        a bridge, those after its first position message (before it the output is a
+        zero placeholder)."""
+        if self.status is None:
+            return np.ones(len(t), bool)
+        log = self.status.FindLog(context)
+        heard = (
+            log.sample_times()[np.argmax(log.data()[0] > 0.5)] if log.data()[0].any() else np.inf
+        )
+        return t >= heard
+
     @property
     def tick(self) -> float | None:
         """The real-time tick [s] of a hardware session, None on the plant."""
         return TICK if self.session.hardware is not None else None
 
+    def connect_clock(self, builder, mission):
+        """A hardware session's mission runs on the bridge's ``active_time`` (paused while
+        the link is down); on the plant, on the simulation time."""
+        if self.status is not None:
+            builder.Connect(self.system.GetOutputPort("active_time"), mission.GetInputPort("clock"))
+
     def report(self, context, metrics, figures, arrays):
-        """Loop timing, link losses and the final arming state (hardware sessions)."""
+        """Loop timing, link losses, the time flown and the bridge's last state, which the
+        session's end reads (``session.vehicle``) (hardware sessions)."""
         if self.status is None:
             return
         link_status = self.status.FindLog(context).data().T
         metrics.update(jitter_stats(self.stamps, TICK))
         metrics["link_losses"] = int(np.count_nonzero(np.diff(link_status[:, 6]) > 0))
-        metrics["armed_at_end"] = bool(link_status[-1, 1])
         vehicle = self.system.vehicle_state(self.system.GetMyContextFromRoot(context))
+        self.session.vehicle = vehicle
+        metrics["active_time_s"] = vehicle.active_time
+        metrics["final_phase"] = Phase(vehicle.phase).name
         metrics["statustext"] = [text for _, text in vehicle.statustext]
         arrays["link_status"] = link_status
         arrays["telemetry"] = self.system.GetOutputPort("telemetry").Eval(
@@ -76,10 +108,16 @@ class _Vehicle:
 @register("rover-square")
 def rover_square(p, session):
     corners = np.array([[p.side, 0.0], [p.side, p.side], [0.0, p.side], [0.0, 0.0]])
-    follower = WaypointFollower(corners, v_max=p.v_max, period=TICK)
+    check_choice("steering", p.steering, ("skid", "car"))
+    car = Ackermann()  # the course's car: L = 0.3 m, φ_max = 30°
+    radius = car.min_turning_radius if p.steering == "car" else None
+    follower = WaypointFollower(corners, v_max=p.v_max, period=TICK, min_turn_radius=radius)
     builder = DiagramBuilder()
     block = builder.AddSystem(follower)
-    vehicle = _Vehicle(builder, session, lambda: Plant(Unicycle()), RoverBridge)
+    plant = (lambda: MakeYawRateCar(car)) if radius else (lambda: Plant(Unicycle()))
+    vehicle = _Vehicle(builder, session, plant, RoverBridge)
+    # A car passes a 90° corner at R (√2 − 1) (WaypointFollower): that is reaching it.
+    tolerance = 0.1 + (radius * (np.sqrt(2.0) - 1.0) if radius else 0.0)
     builder.Connect(vehicle.system.GetOutputPort("pose"), block.GetInputPort("pose"))
     builder.Connect(block.GetOutputPort("command"), vehicle.system.GetInputPort("command"))
     poses = LogVectorOutput(vehicle.system.GetOutputPort("pose"), builder, TICK)
@@ -89,10 +127,10 @@ def rover_square(p, session):
     session.simulate(diagram, context, p.duration, label="rover-square", realtime=vehicle.tick)
     t, pose = poses.FindLog(context).sample_times(), poses.FindLog(context).data().T
     command = commands.FindLog(context).data().T
-    reached = [float(np.min(np.linalg.norm(pose[:, :2] - c, axis=1))) for c in corners]
+    reached = corners_in_order(pose[vehicle.valid(context, t)], corners, tolerance=tolerance)
     metrics = {
-        "corners_reached": int(sum(d <= 0.1 for d in reached)),
-        "max_corner_error_m": max(reached),
+        "corners_reached": int(np.count_nonzero(reached <= tolerance)),
+        "max_corner_error_m": float(reached.max()),
         "distance_m": float(np.linalg.norm(np.diff(pose[:, :2], axis=0), axis=1).sum()),
     }
     figures = {}
@@ -110,6 +148,22 @@ def rover_square(p, session):
     arrays = {"t": t, "pose": pose, "command": command}
     vehicle.report(context, metrics, figures, arrays)
     return ScenarioResult(metrics, figures, arrays=arrays)
+
+
+def corners_in_order(xy, corners, *, tolerance: float) -> np.ndarray:
+    """The closest approach [m] to each corner, each searched from where the one before
+    was reached (within ``tolerance`` [m]): a corner passed before its turn does not
+    count (the last corner of a square is its start). NaN past the first corner missed."""
+    closest, begin = np.full(len(corners), np.nan), 0
+    for k, corner in enumerate(corners):
+        if begin >= len(xy):
+            break
+        distance = np.linalg.norm(xy[begin:, :2] - corner, axis=1)
+        closest[k] = float(distance.min())
+        if closest[k] > tolerance:
+            break
+        begin += int(np.argmax(distance <= tolerance))
+    return closest
 
 
 def _analysed(session, analysis, fallback):
@@ -243,6 +297,7 @@ def copter_velocity(p, session):
     builder.Connect(copter.GetOutputPort("state"), mission.GetInputPort("state"))
     builder.Connect(mission.GetOutputPort("command"), copter.GetInputPort("command"))
     builder.Connect(mission.GetOutputPort("land"), copter.GetInputPort("land"))
+    vehicle.connect_clock(builder, mission)
     states = LogVectorOutput(copter.GetOutputPort("state"), builder, TICK)
     commands = LogVectorOutput(mission.GetOutputPort("command"), builder, TICK)
     lands = LogVectorOutput(mission.GetOutputPort("land"), builder, TICK)
@@ -252,14 +307,19 @@ def copter_velocity(p, session):
     t = states.FindLog(context).sample_times()
     x, command = states.FindLog(context).data().T, commands.FindLog(context).data().T
     land = lands.FindLog(context).data()[0]
-    # The pattern's legs on the logged clock: from the first sample above 95 % altitude.
-    start = t[np.argmax(x[:, 2] >= 0.95 * p.altitude)]
+    # The pattern's legs on the logged clock: from the first sample above 95 % altitude
+    # (none: the pattern was never flown). A leg not flown to its end gives NaN.
+    climbed = x[:, 2] >= 0.95 * p.altitude
+    start = t[np.argmax(climbed)] if climbed.any() else np.inf
     ends = start + np.cumsum([row[0] for row in legs])
     steady = np.zeros(t.size, bool)  # the second half of every leg
     for begin, end in zip(np.r_[start, ends[:-1]], ends, strict=True):
         steady |= (t >= 0.5 * (begin + end)) & (t < end)
     error = np.linalg.norm(x[steady, 3:6] - command[steady, :3], axis=1)
-    at = lambda time: x[min(np.searchsorted(t, time), t.size - 1)]  # noqa: E731
+
+    def at(time):  # the state at ``time``, NaN when the log does not reach it
+        return x[np.searchsorted(t, time)] if time <= t[-1] else np.full(x.shape[1], np.nan)
+
     metrics = {
         "max_altitude_m": float(x[:, 2].max()),
         "velocity_error_rms": float(np.sqrt(np.mean(error**2))) if error.size else np.nan,

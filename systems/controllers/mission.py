@@ -31,6 +31,7 @@ class VelocityMission(LeafSystem):
         name: VelocityMission
         input_ports:
         - state
+        - clock (optional)
         output_ports:
         - command
         - land
@@ -38,9 +39,11 @@ class VelocityMission(LeafSystem):
     ``legs`` is a sequence of ``(duration [s], v_x, v_y, v_z [m/s], ψ̇ [rad/s])``;
     the pattern's clock starts when the altitude reaches 95 % of ``altitude``
     (after an autopilot's own take-off too), so the legs are flown the same way
-    on the plant and through a bridge. ``land`` is 1 after the last leg. The
-    phase and its start time are abstract state (a periodic unrestricted update
-    every ``period`` [s]). A non-finite state holds (zero command).
+    on the plant and through a bridge. The clock is the simulation time or, when
+    ``clock`` [s] is connected, that input: a bridge's ``active_time`` (the time spent
+    in ACTIVE) pauses the legs while the link is down, so none is skipped. ``land`` is 1
+    after the last leg. The phase and its start time are abstract state (a periodic
+    unrestricted update every ``period`` [s]). A non-finite state holds (zero command).
     """
 
     def __init__(self, legs, *, altitude=2.0, climb_rate=1.0, period=0.02):
@@ -52,6 +55,7 @@ class VelocityMission(LeafSystem):
         self.climb_rate = check_positive("climb_rate", climb_rate)
         self.ends = np.cumsum(self.legs[:, 0])
         self._state = self.DeclareVectorInputPort("state", 9)
+        self._clock = self.DeclareVectorInputPort("clock", 1)
         initial = (MissionPhase.CLIMB, 0.0)
         self._phase = self.DeclareAbstractState(AbstractValue.Make(initial))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
@@ -60,9 +64,14 @@ class VelocityMission(LeafSystem):
         self.DeclareVectorOutputPort("command", 4, self._calc_command)
         self.DeclareVectorOutputPort("land", 1, self._calc_land)
 
+    def time(self, context) -> float:
+        """The mission's clock [s]: ``clock`` when connected, else the simulation time."""
+        clock = self._clock
+        return float(clock.Eval(context)[0]) if clock.HasValue(context) else context.get_time()
+
     def _advance(self, context, state):
         phase, start = context.get_abstract_state(self._phase).get_value()
-        x, t = self._state.Eval(context), context.get_time()
+        x, t = self._state.Eval(context), self.time(context)
         if phase == MissionPhase.CLIMB and x[2] >= 0.95 * self.altitude:
             phase, start = MissionPhase.PATTERN, t
         elif phase == MissionPhase.PATTERN and t - start >= self.ends[-1]:
@@ -75,7 +84,7 @@ class VelocityMission(LeafSystem):
         if phase != MissionPhase.PATTERN:
             return None
         return int(
-            min(np.searchsorted(self.ends, context.get_time() - start, "right"), len(self.ends) - 1)
+            min(np.searchsorted(self.ends, self.time(context) - start, "right"), len(self.ends) - 1)
         )
 
     def _calc_command(self, context, output):

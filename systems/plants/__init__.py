@@ -1,6 +1,6 @@
 """Plant models and the :class:`Plant` LeafSystem that wraps any of them."""
 
-from modelfirst.systems.plants.ackermann import Ackermann
+from modelfirst.systems.plants.ackermann import Ackermann, MakeYawRateCar, YawRateLimit
 from modelfirst.systems.plants.base import Equilibrium, OutputSpec, Plant, Plant_, PlantModel
 from modelfirst.systems.plants.cart_pole import CartPole
 from modelfirst.systems.plants.dc_motor import DcMotor, DcMotorCurrent, DiscreteMotor
@@ -30,6 +30,7 @@ __all__ = [
     "LinearPlant",
     "MakePlanarArmMultibody",
     "MakeSimulatedCopter",
+    "MakeYawRateCar",
     "Multicopter",
     "MulticopterVelocity",
     "OutputSpec",
@@ -40,4 +41,5 @@ __all__ = [
     "Plant_",
     "Unicycle",
     "UnreachableError",
+    "YawRateLimit",
 ]

@@ -5,9 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from modelfirst.systems.numerics import clip, stack
-from modelfirst.systems.plants.base import PlantModel, pose_output
+from modelfirst.systems.plants.base import Plant, PlantModel, pose_output
+from modelfirst.systems.plants.unicycle import Unicycle
 from modelfirst.systems.validation import check_positive
 
 
@@ -49,6 +51,13 @@ class Ackermann(PlantModel):
         """``R_min = L / tan(φ_max)`` [m] (rear-axle centre)."""
         return self.wheelbase / np.tan(self.steering_max)
 
+    def limit_yaw_rate(self, v, omega):
+        """The yaw rate [rad/s] a car can give at speed ``v`` [m/s] when ``omega`` is asked:
+        ``clip(ω, ±|v|/R_min)`` (φ = arctan(L ω / v) clipped at φ_max; no turn at v = 0).
+        What an autopilot's car-steered rover does with a (v, ω) setpoint."""
+        bound = np.abs(v) / self.min_turning_radius
+        return np.clip(omega, -bound, bound)
+
     def turning_radius(self, steering):
         """``R = L / tan φ`` [m] for a steering angle (inf when straight)."""
         with np.errstate(divide="ignore"):
@@ -61,3 +70,44 @@ class Ackermann(PlantModel):
 
     def outputs(self):
         return (*super().outputs(), pose_output())
+
+
+class YawRateLimit(LeafSystem):
+    """(v, ω) → (v, ω limited to what ``car`` can turn at v): a car-steered rover seen
+    through the (v, ω) ports of a :class:`~modelfirst.systems.plants.Unicycle`
+    (:meth:`Ackermann.limit_yaw_rate`).
+
+    .. pydrake_system::
+
+        name: YawRateLimit
+        input_ports:
+        - command
+        output_ports:
+        - command
+    """
+
+    def __init__(self, car: Ackermann):
+        super().__init__()
+        self.car = car
+        self._command = self.DeclareVectorInputPort("command", 2)
+        self.DeclareVectorOutputPort("command", 2, self._calc)
+
+    def _calc(self, context, output):
+        v, omega = self._command.Eval(context)
+        output.SetFromVector([v, self.car.limit_yaw_rate(v, omega)])
+
+
+def MakeYawRateCar(car: Ackermann | None = None, robot=None) -> Diagram:
+    """A car-steered rover with the ``Unicycle``'s ports — ``command`` (v [m/s],
+    ω [rad/s]) in, ``state`` and ``pose`` (x, y, θ) out — as an autopilot drives one from
+    velocity and yaw-rate setpoints: :class:`YawRateLimit` in front of
+    ``Plant(robot)`` (default ``Unicycle()``); ``car`` default ``Ackermann()`` (L = 0.3 m,
+    φ_max = 30°, R_min ≈ 0.52 m)."""
+    builder = DiagramBuilder()
+    limit = builder.AddNamedSystem("yaw_rate_limit", YawRateLimit(car or Ackermann()))
+    plant = builder.AddNamedSystem("rover", Plant(robot or Unicycle()))
+    builder.Connect(limit.get_output_port(), plant.GetInputPort("command"))
+    builder.ExportInput(limit.get_input_port(), "command")
+    for name in ("state", "pose"):
+        builder.ExportOutput(plant.GetOutputPort(name), name)
+    return builder.Build()
