@@ -52,6 +52,7 @@ def _print_bench(payload):
 def _simboard(args) -> int:
     from modelfirst.hw.link import load_signing_key
     from modelfirst.hw.simboard import BOARDS, Faults
+    from modelfirst.systems.validation import check_positive
 
     if args.vehicle not in BOARDS:
         raise ValueError(f"unknown vehicle {args.vehicle!r}; valid: {', '.join(BOARDS)}")
@@ -79,6 +80,9 @@ def _simboard(args) -> int:
         if name in options and options.get("steering") != "car":
             found = options.get("steering", "skid")
             raise ValueError(f"{flag[name]} needs --steering car; found --steering {found}")
+    check_positive("--blackout-for", args.blackout_for)
+    if args.blackout_at is not None:
+        check_positive("--blackout-at", args.blackout_at, allow_zero=True)
     faults = Faults(
         drop_rate=args.drop_rate,
         latency=args.latency,
@@ -95,7 +99,12 @@ def _simboard(args) -> int:
     )
     print(f"simulated {args.vehicle} listening on {address} (Ctrl-C to stop)", file=sys.stderr)
     try:
-        board.serve(args.duration, reboot_at=args.reboot_at)
+        board.serve(
+            args.duration,
+            reboot_at=args.reboot_at,
+            blackout_at=args.blackout_at,
+            blackout_for=args.blackout_for,
+        )
     except KeyboardInterrupt:
         pass
     finally:
@@ -171,6 +180,12 @@ def _parser():
     faults.add_argument("--frozen", action="store_true", help="telemetry never updates")
     faults.add_argument("--deny-arming", action="store_true", help="every pre-arm check fails")
     faults.add_argument("--reboot-at", type=float, metavar="S", help="reboot once after S seconds")
+    faults.add_argument(
+        "--blackout-at", type=float, metavar="S", help="a radio blackout once after S seconds"
+    )
+    faults.add_argument(
+        "--blackout-for", type=float, default=4.5, metavar="S", help="its length (4.5 s)"
+    )
     autopilot = p_board.add_argument_group("autopilot behaviour (rover, copter)")
     autopilot.add_argument(
         "--position-delay",

@@ -166,6 +166,7 @@ class Board:
         self._stop = threading.Event()
         self._thread = None
         self._silent_until = -np.inf
+        self._blackout_until = -np.inf
         self._reboot_pending = False
         self._boot(time.monotonic())
 
@@ -310,6 +311,13 @@ class Board:
         self._silent_until = now + downtime
         self._reboot_pending = True
 
+    def blackout(self, duration: float, now: float | None = None):
+        """A radio blackout of ``duration`` [s] from ``now`` [s] (default: the monotonic
+        clock): nothing is heard or sent, while the vehicle goes on flying what it was
+        told (until its setpoint timeout) and its failsafes run."""
+        now = time.monotonic() if now is None else now
+        self._blackout_until = now + check_positive("blackout duration", duration)
+
     def step(self, now: float | None = None):
         """Process messages, advance the vehicle to ``now`` [s], send what is due.
         Once :meth:`stop` has been called, nothing read from the link is executed."""
@@ -324,12 +332,15 @@ class Board:
         messages = self.link.poll()
         if self._stop.is_set():  # asked to stop (while this step waited or read): execute none
             return
-        for message in messages:
+        dark = now < self._blackout_until  # a radio blackout: lost in both directions
+        for message in () if dark else messages:
             self._handle(message, now)
         dt = 0.0 if self._clock is None else now - self._clock
         self._clock = now
         self.integrate(dt, now)
         self._gcs_failsafe(now)
+        if dark:
+            return
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
             armed = M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
@@ -349,15 +360,30 @@ class Board:
     def reset_vehicle(self):
         """After a reboot: the vehicle's own state (default: none)."""
 
-    def serve(self, duration=None, period: float = 0.005, *, reboot_at=None, downtime=2.0):
+    def serve(
+        self,
+        duration=None,
+        period: float = 0.005,
+        *,
+        reboot_at=None,
+        downtime=2.0,
+        blackout_at=None,
+        blackout_for=4.5,
+    ):
         """Step every ``period`` [s] (wall clock) until ``duration`` [s] or :meth:`stop`;
-        with ``reboot_at`` [s], :meth:`reboot` once then (for ``downtime`` [s])."""
+        with ``reboot_at`` [s], :meth:`reboot` once then (for ``downtime`` [s]); with
+        ``blackout_at`` [s], a :meth:`blackout` of ``blackout_for`` [s] once then (the
+        default 4.5 s: past a bridge's 4 s link loss; the GCS failsafe, 5 s after the
+        last GCS heartbeat heard, may fire too: ``gcs_failsafe="none"`` to keep GUIDED)."""
         start = time.monotonic()
         end = None if duration is None else start + duration
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
             if reboot_at is not None and time.monotonic() - start >= reboot_at:
                 self.reboot(downtime)
                 reboot_at = None
+            if blackout_at is not None and time.monotonic() - start >= blackout_at:
+                self.blackout(blackout_for)
+                blackout_at = None
             self.step()
             self._stop.wait(period)
 

@@ -946,3 +946,28 @@ def test_a_car_steered_rover_flies_the_square_through_its_board(capsys):
     m = payload["metrics"]
     assert m["corners_reached"] == 4 and m["max_corner_error_m"] < 0.1 + 0.52 * (2**0.5 - 1)
     assert payload["stop_confirmed"] and payload["armed_at_end"] is False
+
+
+def test_resume_after_a_radio_blackout_flies_every_leg_once_the_link_is_back(capsys):
+    """`--on-link-recovery resume` through a 6 s blackout of the board (nothing heard or
+    sent either way; its GCS failsafe off, so it stays GUIDED): the mission's clock
+    pauses, so the legs resume where they were and the last one, the yaw turn, is flown
+    whole; the session lands and its stop is confirmed."""
+    import json
+
+    from modelfirst.diagrams.cli import main
+
+    blackout = ["blackout-at=8", "blackout-for=6", "gcs-failsafe=none"]
+    hw = ["hw", "copter-velocity", "--set", "leg=1.0", "--set", "altitude=1.0", "--json"]
+    hw += ["--on-link-recovery", "resume", "--duration", "32"]
+    hw += [item for fault in blackout for item in ("--board-fault", fault)]
+    assert main(hw) == 0
+    captured = capsys.readouterr()
+    payload = json.loads(captured.out)
+    m = payload["metrics"]
+    phases = [line.split()[2] for line in captured.err.splitlines() if line.startswith("t=")]
+    lost = phases.index("LINK_LOST")
+    assert "ACTIVE" in phases[lost:] and "HOLD" not in phases  # resumed, not held
+    assert m["link_losses"] == 1 and m["final_phase"] == "LANDED"
+    assert m["yaw_turn_rad"] == pytest.approx(1.5, abs=0.06)  # ψ̇ 0.5 rad/s for 3 s, after it
+    assert m["square_closure_m"] < 0.1 and payload["stop_confirmed"]

@@ -437,6 +437,28 @@ def test_rover_guided_timeout_stops_with_the_autopilots_message_and_resumes(rig)
     assert np.hypot(*(r.board.state[:2] - still[:2])) == pytest.approx(0.2, rel=0.01)
 
 
+def test_a_blackout_silences_both_ways_while_the_rover_flies_its_last_setpoint(rig):
+    r = driving_rover(rig)
+    r.stream(rover_setpoint(0.3, 0.0))
+    r.advance(1.0)
+    since = r.sync()
+    r.board.blackout(2.0, now=r.now)
+    r.stream(rover_setpoint(0.1, 0.5))  # lost: the board hears nothing
+    start = r.board.state.copy()
+    for _ in range(95):  # 1.9 s, without the rig's syncs (nothing can answer them)
+        r.ticks += 1
+        r.step()
+    r.drain()
+    assert r.received[since:] == []  # and says nothing
+    assert r.board.applied == pytest.approx([0.3, 0.0], rel=1e-6)  # still the last target
+    assert np.hypot(*(r.board.state[:2] - start[:2])) == pytest.approx(0.3 * 1.9, rel=0.02)
+    r.advance(0.5)  # the blackout is over: the stream is heard and heartbeats come back
+    assert r.board.applied == pytest.approx([0.1, 0.5], rel=1e-6)
+    assert r.wait_for("HEARTBEAT", since) is not None
+    with pytest.raises(ValueError, match="blackout duration must be finite and > 0"):
+        r.board.blackout(0.0)
+
+
 def test_copter_guided_timeout_holds_without_a_message(rig):
     r = flying_copter(rig)
     texts = list(r.board.statustexts)
@@ -565,8 +587,8 @@ def test_simboard_cli_passes_the_options_to_the_board(monkeypatch):
             self.options, self.link = options, SimpleNamespace(close=lambda: None)
             made.append(self)
 
-        def serve(self, duration, reboot_at=None):
-            pass
+        def serve(self, duration, **timed_faults):
+            self.timed = timed_faults
 
     monkeypatch.setitem(simboard.BOARDS, "rover", Recording)
     monkeypatch.setitem(simboard.BOARDS, "copter", Recording)

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import matplotlib.pyplot as plt
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
@@ -77,9 +79,13 @@ class _Vehicle:
 
     def connect_clock(self, builder, mission):
         """A hardware session's mission runs on the bridge's ``active_time`` (paused while
-        the link is down); on the plant, on the simulation time."""
-        if self.status is not None:
-            builder.Connect(self.system.GetOutputPort("active_time"), mission.GetInputPort("clock"))
+        the link is down); on the plant, on the simulation time. Returns a logger of the
+        mission's clock, or None (it is the time itself)."""
+        if self.status is None:
+            return None
+        clock = self.system.GetOutputPort("active_time")
+        builder.Connect(clock, mission.GetInputPort("clock"))
+        return LogVectorOutput(clock, builder, TICK)
 
     def report(self, context, metrics, figures, arrays):
         """Loop timing, link losses, the time flown and the bridge's last state, which the
@@ -267,17 +273,27 @@ def motor_speed_control(p, session):
     return ScenarioResult(metrics, figures, arrays=arrays)
 
 
+def _time_reached(t, clock, value) -> float:
+    """The time [s] from which ``clock`` stays at or beyond ``value`` (inf: never); the
+    mission's clock can step back when a lost link is declared."""
+    below = np.nonzero(clock < value)[0]
+    index = below[-1] + 1 if below.size else 0
+    return float(t[index]) if index < t.size else np.inf
+
+
 def _copter_legs(speed, leg):
     """Square of horizontal velocities, up and down, a yaw turn: (duration, v, ψ̇) rows."""
-    return [
-        (leg, speed, 0.0, 0.0, 0.0),
-        (leg, 0.0, speed, 0.0, 0.0),
-        (leg, -speed, 0.0, 0.0, 0.0),
-        (leg, 0.0, -speed, 0.0, 0.0),
-        (2.0, 0.0, 0.0, 0.5, 0.0),
-        (2.0, 0.0, 0.0, -0.5, 0.0),
-        (3.0, 0.0, 0.0, 0.0, 0.5),
-    ]
+    return np.array(
+        [
+            (leg, speed, 0.0, 0.0, 0.0),
+            (leg, 0.0, speed, 0.0, 0.0),
+            (leg, -speed, 0.0, 0.0, 0.0),
+            (leg, 0.0, -speed, 0.0, 0.0),
+            (2.0, 0.0, 0.0, 0.5, 0.0),
+            (2.0, 0.0, 0.0, -0.5, 0.0),
+            (3.0, 0.0, 0.0, 0.0, 0.5),
+        ]
+    )
 
 
 @register("copter-velocity")
@@ -297,7 +313,7 @@ def copter_velocity(p, session):
     builder.Connect(copter.GetOutputPort("state"), mission.GetInputPort("state"))
     builder.Connect(mission.GetOutputPort("command"), copter.GetInputPort("command"))
     builder.Connect(mission.GetOutputPort("land"), copter.GetInputPort("land"))
-    vehicle.connect_clock(builder, mission)
+    clocks = vehicle.connect_clock(builder, mission)
     states = LogVectorOutput(copter.GetOutputPort("state"), builder, TICK)
     commands = LogVectorOutput(mission.GetOutputPort("command"), builder, TICK)
     lands = LogVectorOutput(mission.GetOutputPort("land"), builder, TICK)
@@ -307,14 +323,19 @@ def copter_velocity(p, session):
     t = states.FindLog(context).sample_times()
     x, command = states.FindLog(context).data().T, commands.FindLog(context).data().T
     land = lands.FindLog(context).data()[0]
-    # The pattern's legs on the logged clock: from the first sample above 95 % altitude
-    # (none: the pattern was never flown). A leg not flown to its end gives NaN.
+    # The pattern's legs on the mission's clock (the bridge's active_time under `hw`, so a
+    # blackout flown under --on-link-recovery resume shifts them as it shifted the
+    # mission): from the first sample above 95 % altitude (none: the pattern was never
+    # flown). A leg not flown to its end gives NaN.
+    clock = clocks.FindLog(context).data()[0] if clocks is not None else t
     climbed = x[:, 2] >= 0.95 * p.altitude
-    start = t[np.argmax(climbed)] if climbed.any() else np.inf
-    ends = start + np.cumsum([row[0] for row in legs])
+    zero = clock[np.argmax(climbed)] if climbed.any() else np.inf
+    marks = zero + np.r_[0.0, np.cumsum(legs[:, 0])]  # on the mission's clock
+    start, *ends = (_time_reached(t, clock, mark) for mark in marks)
+    running = np.r_[True, np.diff(clock) > 0]  # the clock frozen: the link was down
     steady = np.zeros(t.size, bool)  # the second half of every leg
-    for begin, end in zip(np.r_[start, ends[:-1]], ends, strict=True):
-        steady |= (t >= 0.5 * (begin + end)) & (t < end)
+    for begin, end in itertools.pairwise(marks):
+        steady |= (clock >= 0.5 * (begin + end)) & (clock < end) & running
     error = np.linalg.norm(x[steady, 3:6] - command[steady, :3], axis=1)
 
     def at(time):  # the state at ``time``, NaN when the log does not reach it
