@@ -304,6 +304,13 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"modelfirst: error: {error}", file=sys.stderr)
         return 2
+    except RuntimeError as error:
+        from modelfirst.hw.session import SessionError
+
+        if not isinstance(error, SessionError):
+            raise
+        print(f"modelfirst: session failed: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # outside a paced run (start-up, a report being written)
         print("modelfirst: interrupted", file=sys.stderr)
         return 130

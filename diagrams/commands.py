@@ -114,8 +114,10 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
     """``modelfirst simboard`` as its own process on a free loopback port, once it
     answers; returns (the process, the URL to connect to). ``faults`` are simboard
     fault options without their dashes (``"drop-rate=0.2"``, ``"deny-arming"``). Its
-    stderr is kept and shown if it does not come up."""
+    stderr is kept and shown if it does not come up (:class:`~modelfirst.hw.session.
+    SessionError`; a board that refused its options: ``ValueError``)."""
     from modelfirst.hw.link import free_udp_port, load_signing_key
+    from modelfirst.hw.session import SessionError
 
     port = free_udp_port()
     command = [
@@ -144,9 +146,9 @@ def start_simulated_board(vehicle: str, autopilot="ardupilot", signing_key_file=
         exited = board.poll() is not None  # its options were refused
         board.kill()
         board_log.seek(0)
-        tail = board_log.read().decode(errors="replace")[-2000:].strip()
-        message = f"{error}; the board process said:\n{tail}"
-        raise (ValueError(message) if exited else RuntimeError(message)) from None
+        said = board_log.read().decode(errors="replace").strip().splitlines()
+        message = f"{error}; the board process said: {said[-1] if said else 'nothing'}"
+        raise (ValueError(message) if exited else SessionError(message)) from None
     except BaseException:  # Ctrl-C or SIGTERM while it starts: do not leave it running
         board.kill()
         raise
@@ -185,6 +187,7 @@ def hw_command(
     interruption.
     """
     from modelfirst.hw.link import MavlinkLink, load_signing_key
+    from modelfirst.hw.machine import Phase
     from modelfirst.hw.session import HardwareLink, end_session, never_active, vehicle_profile
 
     scenario = get_scenario(name)
@@ -213,7 +216,9 @@ def hw_command(
     try:
         params, result = scenario.run(overrides, session=session)
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
-        vehicle = session.vehicle
+        vehicle = None  # the bridge's state, wherever the scenario stopped (None: not built)
+        if session.bridge_state is not None and session.root_context is not None:
+            vehicle = session.bridge_state(session.root_context)
         stop = end_session(session.link or MavlinkLink(connect, signing_key=key), profile, vehicle)
         print(f"stop: {stop.reason} ({stop.elapsed_s:.1f} s)", file=sys.stderr, flush=True)
         if board is not None:
@@ -223,6 +228,8 @@ def hw_command(
         failed = stop.reason
     elif not stop.confirmed:
         failed = f"stop not confirmed: {stop.reason}"
+    elif vehicle is not None and vehicle.phase == Phase.HOLD:
+        failed = "held after a link loss (--on-link-recovery hold): the mission did not finish"
     else:
         failed = never_active(vehicle)
     payload = {

@@ -186,12 +186,15 @@ class CopterProfile(Profile):
         return [command_long(target, M.MAV_CMD_DO_SET_MODE, *params)]
 
     def stopped(self, armed, mode):
-        """Landed: in the land mode and disarmed by the autopilot after touch-down."""
-        return not armed and mode == self.land_mode
+        """Landed and disarmed by the autopilot after touch-down: ArduPilot stays in its
+        LAND mode; PX4 switches to Hold when it disarms after an autonomous landing."""
+        return not armed and (self.autopilot == PX4 or mode == self.land_mode)
 
     def stop_timeout(self, vehicle):
         """:data:`~modelfirst.hw.machine.STOP_TIMEOUT` plus the time to descend from the
         last altitude seen at :data:`LAND_DESCENT_SPEED` (the autopilot's final descent,
         ArduPilot LAND_SPEED 0.5 m/s by default; faster higher up, so this bounds it)."""
-        altitude = 0.0 if vehicle is None else -float(vehicle.telemetry[T["down"]])
-        return STOP_TIMEOUT + max(np.nan_to_num(altitude), 0.0) / LAND_DESCENT_SPEED
+        altitude = np.nan if vehicle is None else -float(vehicle.telemetry[T["down"]])
+        if not np.isfinite(altitude):  # unknown: at least the take-off height
+            altitude = self.takeoff_altitude
+        return STOP_TIMEOUT + max(altitude, 0.0) / LAND_DESCENT_SPEED

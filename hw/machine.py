@@ -126,6 +126,17 @@ HEARTBEAT = ("heartbeat", M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_S
 """The ground station's heartbeat (what :meth:`BridgeMachine.heartbeat` sends)."""
 
 
+def from_autopilot(message, target) -> bool:
+    """Whether a HEARTBEAT is the autopilot's: from ``target`` (system, component) and an
+    autopilot (a companion computer, camera or ground station of the same system is not)."""
+    return (
+        message.get_srcSystem() == target[0]
+        and message.get_srcComponent() == target[1]
+        and message.autopilot != M.MAV_AUTOPILOT_INVALID
+        and message.type != M.MAV_TYPE_GCS
+    )
+
+
 def command_long(target, command: int, *params) -> tuple:
     """The COMMAND_LONG ``("command_long", system, component, command, 0, p1, ..., p7)``
     to ``target`` = (system, component), the parameters padded with zeros."""
@@ -364,7 +375,7 @@ class BridgeMachine:
         for message in messages:
             kind = message.get_type()
             if kind == "HEARTBEAT":
-                if message.get_srcSystem() == self.target[0] and message.type != M.MAV_TYPE_GCS:
+                if from_autopilot(message, self.target):
                     if not np.isfinite(vehicle.last_heartbeat):
                         vehicle.intervals = self.profile.intervals
                     vehicle.last_heartbeat = now
@@ -422,19 +433,26 @@ class BridgeMachine:
                     # the heartbeat that did not come (what was flown blind is flown again)
                     blind = now - vehicle.last_heartbeat - HEARTBEAT_PERIOD
                     vehicle.active_time = max(vehicle.active_time - max(blind, 0.0), 0.0)
-                vehicle.lost_from = vehicle.phase
+                vehicle.lost_from, accepted = vehicle.phase, vehicle.accepted
                 _enter(vehicle, Phase.LINK_LOST, now)
+                vehicle.accepted = accepted  # what the lost phase had: kept for its return
             return []
         profile = self.profile
         phase = vehicle.phase
         if phase in (Phase.WAIT_HEARTBEAT, Phase.LINK_LOST):
             # Recovery never re-arms by itself: back where it was only if still armed.
             if phase == Phase.LINK_LOST and vehicle.ever_armed:
-                if vehicle.armed:
+                if vehicle.armed and vehicle.lost_from in CONTROLLED:
                     back = vehicle.lost_from
-                    if back == Phase.ACTIVE and self.on_link_recovery == "hold":
+                    if not profile.mode_ok(vehicle):  # it took over while we were away
+                        back = Phase.OVERRIDDEN
+                    elif back == Phase.ACTIVE and self.on_link_recovery == "hold":
                         back = Phase.HOLD
+                    accepted = vehicle.accepted  # e.g. the take-off, already under way
                     _enter(vehicle, back, now)
+                    vehicle.accepted = accepted
+                elif vehicle.armed:
+                    _enter(vehicle, vehicle.lost_from, now)
                 elif vehicle.lost_from == Phase.LANDING:
                     _enter(vehicle, Phase.LANDED, now)
                 return []
@@ -443,7 +461,12 @@ class BridgeMachine:
             _enter(vehicle, Phase.ARM, now)
         if vehicle.phase == Phase.ARM and vehicle.armed:
             _enter(vehicle, profile.after_arming(), now)
-        if vehicle.phase in CONTROLLED and not profile.mode_ok(vehicle):
+        disarmed = (  # by someone else: the pilot, the autopilot's own checks
+            not vehicle.armed
+            and vehicle.phase in (Phase.TAKEOFF, Phase.ACTIVE, Phase.HOLD)
+            and now - vehicle.phase_since > HEARTBEAT_PERIOD  # not an older heartbeat
+        )
+        if vehicle.phase in CONTROLLED and (not profile.mode_ok(vehicle) or disarmed):
             _enter(vehicle, Phase.OVERRIDDEN, now)
             return []
         _enter(vehicle, profile.advance(vehicle, land), now)

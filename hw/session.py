@@ -16,6 +16,7 @@ from modelfirst.hw.machine import (
     Phase,
     Profile,
     VehicleState,
+    from_autopilot,
 )
 from modelfirst.hw.motor import MotorProfile
 from modelfirst.hw.protocol import ARDUPILOT, M
@@ -24,6 +25,14 @@ from modelfirst.systems.validation import check_choice, check_positive
 
 PROFILES = {"rover": RoverProfile, "copter": CopterProfile, "motor": MotorProfile}
 """The profile of each simulated board (``modelfirst simboard --vehicle``)."""
+
+
+CONFIRMING_HEARTBEATS = 2  # end-state heartbeats in a row after the ACK that confirm a stop
+
+
+class SessionError(RuntimeError):
+    """A hardware session could not do what it must (its board never answered): the
+    command line says it in one line and exits 1."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +89,12 @@ def left_to_autopilot(vehicle: VehicleState) -> StopResult:
         mode_at_end=vehicle.mode,
         elapsed_s=0.0,
         sends=0,
-        reason=f"left to the autopilot, which took over (mode {vehicle.mode}); nothing sent",
+        reason=(
+            f"left to the autopilot, which took over (mode {vehicle.mode}); nothing sent"
+            if vehicle.armed
+            else f"left to the autopilot, disarmed in mode {vehicle.mode} by it, its pilot or "
+            "a reboot; nothing sent"
+        ),
         left_to_autopilot=True,
     )
 
@@ -104,8 +118,12 @@ def safe_stop(
     — rover, motor: a zero command, then disarm; copter: LAND (the autopilot's land
     mode), never a disarm in the air — then keep the link open and keep reading: the
     stop is confirmed when the autopilot's COMMAND_ACK has accepted its command and
-    one of its heartbeats shows the end state (:meth:`Profile.stopped
-    <modelfirst.hw.machine.Profile.stopped>`). Until then the messages are re-sent every
+    :data:`CONFIRMING_HEARTBEATS` of its heartbeats in a row *received after that* show
+    the end state (:meth:`Profile.stopped
+    <modelfirst.hw.machine.Profile.stopped>`) — an ACK can be an older request's (the
+    arming's: the same command id) and a heartbeat can predate the stop; the second one
+    in a row comes a heartbeat period later, after the stop. Until then the
+    messages are re-sent every
     :data:`~modelfirst.hw.machine.REQUEST_PERIOD` (a radio drops frames; a TCP client's
     last bytes may never be executed once it closes) and the ground station's heartbeat
     goes on at 1 Hz (so the autopilot's GCS failsafe does not fire while a copter
@@ -155,7 +173,9 @@ def safe_stop(
     wait = profile.stop_timeout(vehicle) if timeout is None else timeout
     check_positive("timeout", wait)
     start = clock()
-    acknowledged, armed, mode, sends = set(), None, None, 0
+    acknowledged, sends = set(), 0
+    armed, mode = (None, None) if vehicle is None else (vehicle.armed, vehicle.mode)
+    streak = 0  # the autopilot's heartbeats in a row showing the end state since the ACK
     last_send = last_heartbeat = -np.inf
     reason = ""
     try:
@@ -166,20 +186,20 @@ def safe_stop(
                 if kind == "COMMAND_ACK" and message.command in commands:
                     if message.result == M.MAV_RESULT_ACCEPTED:
                         acknowledged.add(message.command)
-                elif kind == "HEARTBEAT" and message.get_srcSystem() == target[0]:
-                    if message.type != M.MAV_TYPE_GCS:
-                        armed = bool(message.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-                        mode = int(message.custom_mode)
-            done = acknowledged == commands and armed is not None
-            if done and profile.stopped(armed, mode):
+                elif kind == "HEARTBEAT" and from_autopilot(message, target):
+                    armed = bool(message.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+                    mode = int(message.custom_mode)
+                    done = acknowledged == commands and profile.stopped(armed, mode)
+                    streak = streak + 1 if done else 0
+            if streak >= CONFIRMING_HEARTBEATS:
                 break
             if now - start > wait:
-                reason = _unconfirmed(acknowledged == commands, armed, mode, wait)
+                reason = _unconfirmed(acknowledged == commands, streak, armed, mode, wait)
                 break
             if now - last_heartbeat >= 1.0:
                 link.send(*HEARTBEAT)
                 last_heartbeat = now
-            if acknowledged != commands and now - last_send >= REQUEST_PERIOD:
+            if now - last_send >= REQUEST_PERIOD:  # until the autopilot shows it done
                 for message in messages:
                     link.send(*message)
                 last_send, sends = now, sends + 1
@@ -200,11 +220,11 @@ def safe_stop(
     )
 
 
-def _unconfirmed(acknowledged: bool, armed, mode, wait: float) -> str:
+def _unconfirmed(acknowledged: bool, streak: int, armed, mode, wait: float) -> str:
     if not acknowledged:
         return f"no COMMAND_ACK accepting the stop within {wait:g} s"
-    if armed is None:
-        return f"no heartbeat from the autopilot within {wait:g} s"
+    if streak:
+        return f"one heartbeat shows the stop, none after it within {wait:g} s"
     return (
         f"acknowledged, but the autopilot still reports armed={armed} mode={mode} after {wait:g} s"
     )

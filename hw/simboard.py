@@ -167,6 +167,7 @@ class Board:
         self._thread = None
         self._silent_until = -np.inf
         self._blackout_until = -np.inf
+        self._dark = False  # in a blackout: nothing is sent
         self._reboot_pending = False
         self._boot(time.monotonic())
 
@@ -184,6 +185,8 @@ class Board:
     # --- output ---------------------------------------------------------------------
 
     def _send(self, name, *fields):
+        if self._dark:  # a radio blackout: the STATUSTEXT of a failsafe is lost too
+            return
         if self.rng.random() < self.faults.drop_rate:
             self.link.mav.seq = (self.link.mav.seq + 1) % 256  # lost on the air: seq spent
             return
@@ -332,7 +335,7 @@ class Board:
         messages = self.link.poll()
         if self._stop.is_set():  # asked to stop (while this step waited or read): execute none
             return
-        dark = now < self._blackout_until  # a radio blackout: lost in both directions
+        dark = self._dark = now < self._blackout_until  # a blackout: lost both ways
         for message in () if dark else messages:
             self._handle(message, now)
         dt = 0.0 if self._clock is None else now - self._clock

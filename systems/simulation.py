@@ -39,7 +39,8 @@ class Session:
     )
     monitor: object = None  # a hardware scenario's LinkMonitor (status lines while running)
     link: object = None  # the MavlinkLink a hardware scenario opened (`modelfirst hw` closes it)
-    vehicle: object = None  # a hardware scenario's bridge state at its end (for the safe stop)
+    bridge_state: Callable[[object], object] | None = None  # (root context) -> a bridge's state
+    root_context: object = None  # the context of the last simulate() (the session end reads it)
     idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
     interrupted_at: float | None = None  # [s] simulated time a real-time run was stopped (Ctrl-C)
     _last: int = field(default=-1, repr=False)
@@ -91,6 +92,7 @@ class Session:
         Ctrl-C ends a real-time run early but normally: the loggers keep what they
         have, :attr:`interrupted_at` says when, and the caller reports as usual.
         """
+        self.root_context = context
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
         simulator.Initialize()

@@ -256,3 +256,12 @@ def test_a_car_follows_the_square_with_arcs_it_can_fly():
     # Through the autopilot's own limit the skid follower would turn on the spot: not at all.
     assert car.limit_yaw_rate(0.0, 1.5) == 0.0
     assert car.limit_yaw_rate(0.3, 1.5) == pytest.approx(0.3 / radius)
+
+
+def test_a_car_follower_refuses_legs_too_short_for_its_turns():
+    from modelfirst.systems.controllers import WaypointFollower
+
+    square = [[0.5, 0.0], [0.5, 0.5], [0.0, 0.5], [0.0, 0.0]]
+    with pytest.raises(ValueError, match=r"leg 0 is 0.5 m, shorter than the 0.52 m before a"):
+        WaypointFollower(square, min_turn_radius=0.52)
+    WaypointFollower(square)  # a skid rover turns on the spot: any square will do

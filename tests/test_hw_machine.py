@@ -15,6 +15,7 @@ from modelfirst.hw.machine import (
     FLOAT32_MAX,
     HEARTBEAT,
     INTERVAL_TRIES,
+    LINK_RECOVERY,
     LINK_STATUS_FIELDS,
     REQUEST_PERIOD,
     STATUSTEXT_KEPT,
@@ -51,8 +52,8 @@ class Message:
     """A received message as the machine reads it: ``get_type()``, ``get_srcSystem()``
     and the fields as attributes."""
 
-    def __init__(self, kind, *, src=1, **fields):
-        self._kind, self._src = kind, src
+    def __init__(self, kind, *, src=1, component=1, **fields):
+        self._kind, self._src, self._component = kind, src, component
         self.__dict__.update(fields)
 
     def get_type(self):
@@ -61,10 +62,29 @@ class Message:
     def get_srcSystem(self):
         return self._src
 
+    def get_srcComponent(self):
+        return self._component
 
-def heartbeat(mode, armed=False, *, src=1, kind=M.MAV_TYPE_GROUND_ROVER):
+
+def heartbeat(
+    mode,
+    armed=False,
+    *,
+    src=1,
+    component=1,
+    kind=M.MAV_TYPE_GROUND_ROVER,
+    autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+):
     base = M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-    return Message("HEARTBEAT", src=src, type=kind, custom_mode=mode, base_mode=base)
+    return Message(
+        "HEARTBEAT",
+        src=src,
+        component=component,
+        type=kind,
+        autopilot=autopilot,
+        custom_mode=mode,
+        base_mode=base,
+    )
 
 
 def ack(command, result=M.MAV_RESULT_ACCEPTED):
@@ -652,7 +672,8 @@ def test_a_copter_stop_is_land_then_the_autopilots_disarm_never_ours():
 
         def copter(message, now, state=state, profile=profile):
             if message[0] == "command_long" and message[3] == SET_MODE:
-                state["mode"], state["landing_since"] = profile.land_mode, now
+                if state["landing_since"] is None:  # LAND again while landing: no change
+                    state["mode"], state["landing_since"] = profile.land_mode, now
                 return [ack(SET_MODE)]
             return []
 
@@ -675,6 +696,8 @@ def test_left_to_the_autopilot_sends_nothing_and_says_so():
     result = left_to_autopilot(vehicle)
     assert result.left_to_autopilot and not result.confirmed and result.sends == 0
     assert result.armed_at_end and "left to the autopilot" in result.reason
+    rebooted = left_to_autopilot(VehicleState(phase=Phase.OVERRIDDEN, armed=False, mode=4))
+    assert "disarmed in mode 4 by it, its pilot or a reboot" in rebooted.reason
 
 
 def test_configuration_errors_name_the_parameter():
@@ -717,3 +740,78 @@ def test_profiles_are_immutable_configuration():
     copy = RoverProfile(message_rates=rates)
     rates["ODOMETRY"] = 5.0  # the caller's dict is not the profile's
     assert dict(copy.message_rates) == {"ATTITUDE": 10.0}
+
+
+# --- found by an independent check ------------------------------------------------------
+
+
+def test_a_companion_heartbeat_is_not_the_autopilots():
+    d = active_rover()
+    companion = heartbeat(
+        ROVER_HOLD,
+        component=191,
+        kind=M.MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot=M.MAV_AUTOPILOT_INVALID,
+    )
+    d.step(companion, at=1.0)
+    assert d.phase == Phase.ACTIVE and d.vehicle.mode == ROVER_GUIDED
+    d.step(heartbeat(ROVER_HOLD, armed=True, component=2), at=1.25)  # another component
+    assert d.phase == Phase.ACTIVE
+
+
+def test_a_disarm_by_someone_else_in_active_is_a_take_over():
+    d = active_rover()  # ACTIVE since 0.5 s
+    d.step(heartbeat(ROVER_GUIDED, armed=False), at=0.75)  # older than our arming: ignored
+    assert d.phase == Phase.ACTIVE
+    d.step(heartbeat(ROVER_GUIDED, armed=False), at=2.0)  # the pilot disarmed it
+    assert d.phase == Phase.OVERRIDDEN and d.setpoint([0.3, 0.2]) is None
+    d.step(heartbeat(ROVER_GUIDED, armed=True), at=3.0)  # re-armed: still not ours
+    assert d.phase == Phase.OVERRIDDEN and d.setpoint([0.3, 0.2]) is None
+
+
+def test_a_take_over_during_a_link_loss_sends_no_setpoint_on_recovery():
+    for policy in LINK_RECOVERY:
+        d = Drive(quiet(RoverProfile), on_link_recovery=policy)
+        d.step(heartbeat(ROVER_HOLD), at=0.0)
+        d.step(ack(SET_MODE), heartbeat(ROVER_GUIDED), at=0.25)
+        d.step(ack(ARM), heartbeat(ROVER_GUIDED, armed=True), at=0.5)
+        d.step(at=5.0)
+        assert d.phase == Phase.LINK_LOST
+        d.step(heartbeat(ROVER_HOLD, armed=True), at=6.0)  # its failsafe took it meanwhile
+        assert d.phase == Phase.OVERRIDDEN and d.setpoint([0.3, 0.2]) is None
+
+
+def test_a_link_lost_in_take_off_comes_back_to_the_take_off_under_way():
+    d = ardupilot_copter()
+    d.step(ack(TAKEOFF), local_position(-1.0), at=0.75)
+    d.step(at=5.0)
+    assert d.phase == Phase.LINK_LOST
+    copter = M.MAV_TYPE_QUADROTOR
+    assert d.step(heartbeat(COPTER_GUIDED, armed=True, kind=copter), at=6.0) == []
+    assert d.phase == Phase.TAKEOFF  # no second NAV_TAKEOFF (an airborne copter refuses it)
+    d.step(heartbeat(COPTER_GUIDED, armed=True, kind=copter), local_position(-1.95), at=6.25)
+    assert d.phase == Phase.ACTIVE
+
+
+def test_a_stale_ack_and_an_old_heartbeat_do_not_confirm_a_stop():
+    """The arming's ACK (the same command id) and a heartbeat from before the stop arrive
+    first; the board disarms only at the second send: confirmed after that, not before."""
+    state = {"armed": True, "disarms": 0}
+
+    def slow(message, now):
+        if message[0] != "command_long" or message[3] != ARM:
+            return []
+        state["disarms"] += 1
+        if state["disarms"] >= 2:
+            state["armed"] = False
+            return [ack(ARM)]
+        return []
+
+    link = FakeAutopilot(slow, later=lambda now: [heartbeat(ROVER_GUIDED, state["armed"])])
+    link.inbox = [heartbeat(ROVER_GUIDED, False), ack(ARM)]  # stale: before the stop
+    result = link.stop(RoverProfile())
+    assert result.confirmed and result.sends == 2 and not state["armed"]
+    never = FakeAutopilot(lambda m, now: [], later=lambda now: [heartbeat(ROVER_GUIDED, True)])
+    never.inbox = [ack(ARM)]
+    result = never.stop(RoverProfile(), timeout=3.0)
+    assert not result.confirmed and result.armed_at_end and result.sends == 3

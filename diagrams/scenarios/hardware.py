@@ -57,6 +57,9 @@ class _Vehicle:
         monitor.bridge = self.system
         session.monitor, session.link = monitor, link
         session.idle = lambda root: self.system.idle(self.system.GetMyContextFromRoot(root))
+        session.bridge_state = lambda root: self.system.vehicle_state(
+            self.system.GetMyContextFromRoot(root)
+        )
         builder.AddSystem(WallClockProbe(self.stamps, period=TICK))
         self.status = LogVectorOutput(self.system.GetOutputPort("link_status"), builder, 0.25)
 
@@ -88,15 +91,15 @@ class _Vehicle:
         return LogVectorOutput(clock, builder, TICK)
 
     def report(self, context, metrics, figures, arrays):
-        """Loop timing, link losses, the time flown and the bridge's last state, which the
-        session's end reads (``session.vehicle``) (hardware sessions)."""
+        """Loop timing, link losses, the time flown and the final phase (hardware
+        sessions; the session's end reads the bridge's state through
+        ``session.bridge_state``, even when the scenario did not get this far)."""
         if self.status is None:
             return
         link_status = self.status.FindLog(context).data().T
         metrics.update(jitter_stats(self.stamps, TICK))
         metrics["link_losses"] = int(np.count_nonzero(np.diff(link_status[:, 6]) > 0))
         vehicle = self.system.vehicle_state(self.system.GetMyContextFromRoot(context))
-        self.session.vehicle = vehicle
         metrics["active_time_s"] = vehicle.active_time
         metrics["final_phase"] = Phase(vehicle.phase).name
         metrics["statustext"] = [text for _, text in vehicle.statustext]

@@ -65,6 +65,18 @@ class WaypointFollower(LeafSystem):
             heading = np.arctan2(legs[:, 1], legs[:, 0])
             turn = np.abs(np.angle(np.exp(1j * np.diff(heading))))  # β at waypoints 1..n-2
             self.switch[1:-1] = np.maximum(self.tolerance, self.min_turn_radius * np.tan(turn / 2))
+            # A turn begins R tan(β/2) before its corner: a leg shorter than that would
+            # have the car switch past the next waypoint at once.
+            needed = np.maximum(np.r_[0.0, self.switch[1:-1]], np.r_[self.switch[1:-1], 0.0])
+            short = np.nonzero(np.linalg.norm(legs, axis=1) < needed)[0]
+            if short.size:
+                k = int(short[0])
+                raise ValueError(
+                    f"leg {k} is {np.linalg.norm(legs[k]):.3g} m, shorter than the "
+                    f"{needed[k]:.3g} m before a corner where a car with min_turn_radius "
+                    f"{self.min_turn_radius:.3g} m starts turning (R tan(β/2)); space the "
+                    "waypoints out or plan a Dubins / Reeds-Shepp path"
+                )
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._index = self.DeclareAbstractState(AbstractValue.Make(0))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
