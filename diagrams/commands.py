@@ -21,7 +21,7 @@ from modelfirst.analysis.plots import bode_nyquist, closed_loop_response, pole_m
 from modelfirst.analysis.report import to_jsonable, write_report
 from modelfirst.analysis.response import step_metrics
 from modelfirst.diagrams.benchmarks import get_benchmark
-from modelfirst.diagrams.registry import get_scenario, scenarios
+from modelfirst.diagrams.registry import ScenarioResult, get_scenario, scenarios
 from modelfirst.systems.simulation import Session
 
 
@@ -215,6 +215,10 @@ def hw_command(
     session.hardware = dataclasses.replace(hardware, url=connect)
     try:
         params, result = scenario.run(overrides, session=session)
+    except KeyboardInterrupt:  # outside the paced loop (building, reporting): still a report
+        params, result = scenario.resolve(overrides), ScenarioResult({})
+        context = session.root_context
+        session.interrupted_at = context.get_time() if context is not None else 0.0
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)
         vehicle = None  # the bridge's state, wherever the scenario stopped (None: not built)
         if session.bridge_state is not None and session.root_context is not None:

@@ -971,3 +971,21 @@ def test_resume_after_a_radio_blackout_flies_every_leg_once_the_link_is_back(cap
     assert m["link_losses"] == 1 and m["final_phase"] == "LANDED"
     assert m["yaw_turn_rad"] == pytest.approx(1.5, abs=0.06)  # ψ̇ 0.5 rad/s for 3 s, after it
     assert m["square_closure_m"] < 0.1 and payload["stop_confirmed"]
+
+
+def test_an_interrupt_while_the_report_is_made_still_stops_and_reports(capsys, monkeypatch):
+    """Ctrl-C / SIGTERM outside the paced loop (here: while the scenario computes its
+    metrics): the vehicle is stopped and confirmed, the JSON still comes out, exit 130."""
+    import json
+
+    from modelfirst.diagrams.cli import main
+    from modelfirst.diagrams.scenarios import hardware
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(hardware, "corners_in_order", interrupted)
+    assert main(["hw", "rover-square", "--duration", "3", "--json"]) == 130
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["stop_confirmed"] and payload["armed_at_end"] is False
+    assert payload["interrupted_at_s"] == pytest.approx(3.0) and payload["metrics"] == {}
