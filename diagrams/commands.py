@@ -225,6 +225,9 @@ def hw_command(
             vehicle = session.bridge_state(session.root_context)
         stop = end_session(session.link or MavlinkLink(connect, signing_key=key), profile, vehicle)
         print(f"stop: {stop.reason} ({stop.elapsed_s:.1f} s)", file=sys.stderr, flush=True)
+        log = session.link.log if session.link is not None else None
+        if log is not None and log.errors:
+            print(f"tlog: {log.errors} frames not logged ({log.error})", file=sys.stderr)
         if board is not None:
             board.terminate()
             board.wait(timeout=10)

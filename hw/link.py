@@ -61,14 +61,28 @@ class TelemetryLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "ab")
         self._lock = threading.Lock()
+        self.errors = 0  # frames not logged: a failing log (a full disk) never stops the link
+        self.error: str | None = None  # the first failure
 
     def write(self, frame: bytes):
         with self._lock:
-            self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
-            self._file.flush()
+            if self._file is None:
+                self.errors += 1
+                return
+            try:
+                self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+                self._file.flush()
+            except OSError as error:  # logging stops; sending and receiving go on
+                self.errors, self.error, self._file = self.errors + 1, str(error), None
 
     def close(self):
-        self._file.close()
+        with self._lock:
+            if self._file is not None:
+                try:
+                    self._file.close()
+                except OSError as error:
+                    self.error = self.error or str(error)
+                self._file = None
 
 
 class FrameEncoder:

@@ -15,7 +15,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from pymavlink import mavutil
 
 from modelfirst.hw.bridge import CopterBridge, MavlinkBridge, RoverBridge
-from modelfirst.hw.link import MavlinkLink, free_udp_port, load_signing_key
+from modelfirst.hw.link import MavlinkLink, TelemetryLog, free_udp_port, load_signing_key
 from modelfirst.hw.machine import INTERVAL_TRIES, LINK_STATUS_FIELDS, CommandFault, Phase
 from modelfirst.hw.probe import StepTimer
 from modelfirst.hw.protocol import (
@@ -989,3 +989,20 @@ def test_an_interrupt_while_the_report_is_made_still_stops_and_reports(capsys, m
     payload = json.loads(capsys.readouterr().out)
     assert payload["stop_confirmed"] and payload["armed_at_end"] is False
     assert payload["interrupted_at_s"] == pytest.approx(3.0) and payload["metrics"] == {}
+
+
+def test_a_failing_tlog_never_stops_the_link_or_the_safe_stop(rig):
+    """A full disk (/dev/full) under the session's .tlog: frames are counted as not
+    logged, and everything is still sent and received — the safe stop included."""
+    from pathlib import Path
+
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full on this system")
+    r = rig()
+    r.bridge.link.log.close()
+    r.bridge.link.log = TelemetryLog("/dev/full")
+    r.simulator.AdvanceTo(2.0)
+    assert phase(r.log) == Phase.ACTIVE and r.bridge.link.log.errors > 0
+    assert "No space left on device" in r.bridge.link.log.error
+    stop = end_session(r.bridge.link, r.bridge.profile, r.bridge.vehicle_state(r.context))
+    assert stop.confirmed and not r.board.armed

@@ -101,6 +101,8 @@ class _Vehicle:
         metrics["link_losses"] = int(np.count_nonzero(np.diff(link_status[:, 6]) > 0))
         vehicle = self.system.vehicle_state(self.system.GetMyContextFromRoot(context))
         metrics["active_time_s"] = vehicle.active_time
+        log = self.system.link.log
+        metrics["tlog_errors"] = log.errors if log is not None else 0  # a full disk, say
         metrics["final_phase"] = Phase(vehicle.phase).name
         metrics["statustext"] = [text for _, text in vehicle.statustext]
         arrays["link_status"] = link_status
