@@ -198,13 +198,13 @@ def hw_command(
     overrides = parse_overrides(pairs)
     if duration is not None:
         overrides["duration"] = str(duration)
-    autopilot = scenario.resolve(overrides).get("autopilot", "ardupilot")  # checks overrides
+    resolved = scenario.resolve(overrides)  # bad overrides fail here, before a board starts
+    autopilot = resolved.get("autopilot", "ardupilot")
     profile = vehicle_profile(scenario.vehicle, autopilot)  # for the safe stop
     tlog = str(Path(out) / "session.tlog") if out is not None else None
     hardware = HardwareLink(connect or "", key, tlog, on_link_recovery)  # checked before a board
     board = None
     if connect is None:  # rehearse: the simulated board in its own process
-        resolved = scenario.resolve(overrides)
         options = [f"{name.replace('_', '-')}={resolved[name]}" for name in scenario.board_options]
         board, connect = start_simulated_board(
             scenario.vehicle, autopilot, signing_key_file, [*options, *faults]
@@ -216,7 +216,7 @@ def hw_command(
     try:
         params, result = scenario.run(overrides, session=session)
     except KeyboardInterrupt:  # outside the paced loop (building, reporting): still a report
-        params, result = scenario.resolve(overrides), ScenarioResult({})
+        params, result = resolved, ScenarioResult({})
         context = session.root_context
         session.interrupted_at = context.get_time() if context is not None else 0.0
     finally:  # normal end, failure or Ctrl-C: leave the vehicle stopped (or landing)

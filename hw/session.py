@@ -11,6 +11,7 @@ from modelfirst.hw.copter import CopterProfile
 from modelfirst.hw.link import MavlinkLink
 from modelfirst.hw.machine import (
     HEARTBEAT,
+    HEARTBEAT_PERIOD,
     LINK_RECOVERY,
     REQUEST_PERIOD,
     Phase,
@@ -196,7 +197,7 @@ def safe_stop(
             if now - start > wait:
                 reason = _unconfirmed(acknowledged == commands, streak, armed, mode, wait)
                 break
-            if now - last_heartbeat >= 1.0:
+            if now - last_heartbeat >= HEARTBEAT_PERIOD:
                 link.send(*HEARTBEAT)
                 last_heartbeat = now
             if now - last_send >= REQUEST_PERIOD:  # until the autopilot shows it done
