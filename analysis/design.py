@@ -8,20 +8,27 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.signal
 from pydrake.systems.controllers import (
-    DiscreteTimeLinearQuadraticRegulator,
     FiniteHorizonLinearQuadraticRegulator,
     FiniteHorizonLinearQuadraticRegulatorOptions,
     LinearQuadraticRegulator,
 )
 from pydrake.systems.primitives import LinearSystem
 
-from modelfirst.analysis.linear import controllability_matrix, uncontrollable_modes
-from modelfirst.systems.validation import as_matrix, state_space
+from modelfirst.analysis.linear import (
+    controllability_matrix,
+    is_detectable,
+    is_stabilizable,
+    uncontrollable_modes,
+    unobservable_modes,
+)
+from modelfirst.systems.validation import as_matrix, check_positive, state_space
 
 
 def _check_controllable(A, B, what="placement"):
+    """Staircase test (exact count, also for repeated or defective eigenvalues)."""
     modes = uncontrollable_modes(A, B)
     if modes:
         listed = ", ".join(f"{m:.4g}" for m in modes)
@@ -80,33 +87,95 @@ def observer_gain(A, C, poles) -> np.ndarray:
         ) from None
 
 
-def _check_weights(Q, R, n, m):
-    Q = as_matrix("Q", Q, (n, n))
+def _check_weights(Q, R, n, m, q_name="Q"):
+    Q = as_matrix(q_name, Q, (n, n))
     R = as_matrix("R", R, (m, m))
     if not np.allclose(Q, Q.T):
-        raise ValueError("Q must be symmetric")
-    if np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() < -1e-12 * max(1.0, np.abs(Q).max()):
-        raise ValueError("Q must be positive semidefinite")
+        raise ValueError(f"{q_name} must be symmetric")
+    Q = 0.5 * (Q + Q.T)
+    if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
+        raise ValueError(f"{q_name} must be positive semidefinite")
     if not np.allclose(R, R.T) or np.linalg.eigvalsh(0.5 * (R + R.T)).min() <= 0:
         raise ValueError("R must be symmetric positive definite")
-    return Q, R
+    return Q, 0.5 * (R + R.T)
+
+
+def _listed(modes) -> str:
+    return ", ".join(f"{m:.4g}" for m in modes)
+
+
+def _check_riccati(A, B, Q, period):
+    """The conditions for a stabilising Riccati solution, checked before any solver runs.
+
+    (A, B) stabilisable, and no mode of A unobserved by Q on the stability
+    boundary (imaginary axis, or unit circle with a period). Q only
+    semidefinite (Q = cᵀc) is fine under these conditions.
+    """
+    if not is_stabilizable(A, B, period):
+        where = "|z| ≥ 1" if period else "Re λ ≥ 0"
+        raise ValueError(
+            f"(A, B) is not stabilisable: among its uncontrollable modes "
+            f"{_listed(uncontrollable_modes(A, B))} some are unstable ({where}); "
+            "no feedback can move them"
+        )
+    tol = np.sqrt(np.finfo(float).eps) * max(1.0, np.linalg.norm(A))
+    hidden = unobservable_modes(A, Q)
+    boundary = [m for m in hidden if (abs(abs(m) - 1.0) if period else abs(m.real)) < tol]
+    if boundary:
+        where = "on the unit circle" if period else "on the imaginary axis"
+        raise ValueError(
+            f"Q does not penalise the modes {_listed(boundary)} {where}: the Riccati equation "
+            "has no stabilising solution; weigh them in Q"
+        )
 
 
 def lqr(A, B, Q, R):
-    r"""Continuous LQR, Drake's solver: minimise :math:`\int x^\top Qx + u^\top Ru\,dt`.
+    r"""Continuous LQR: minimise :math:`\int x^\top Qx + u^\top Ru\,dt`.
 
-    Returns (K, S) with u = −K x and :math:`A^\top S + SA - SBR^{-1}B^\top S + Q = 0`.
+    Returns (K, S) with u = −K x and :math:`A^\top S + SA - SBR^{-1}B^\top S + Q = 0`
+    (the stabilising solution). Q may be semidefinite (Q = cᵀc). (A, B) must
+    be stabilisable and Q must see every mode on the imaginary axis
+    (``ValueError`` otherwise, before any solver runs). Drake's solver when
+    (Q, A) is detectable (its requirement), scipy's otherwise.
     """
     A, B, _, _ = state_space(A, B)
     Q, R = _check_weights(Q, R, A.shape[0], B.shape[1])
-    return LinearQuadraticRegulator(A, B, Q, R)
+    _check_riccati(A, B, Q, None)
+    if is_detectable(A, Q):
+        try:
+            return LinearQuadraticRegulator(A, B, Q, R)
+        except RuntimeError as error:  # numerically borderline after the checks above
+            raise ValueError(f"the continuous Riccati equation failed: {error}") from None
+    S = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(R, B.T @ S)
+    if not np.all(np.linalg.eigvals(A - B @ K).real < 0):
+        raise ValueError("the continuous Riccati equation has no stabilising solution here")
+    return K, S
 
 
 def dlqr(A, B, Q, R):
-    """Discrete LQR (Drake's): u[k] = −K x[k]; returns (K, S)."""
+    r"""Discrete LQR: minimise :math:`\sum x_k^\top Qx_k + u_k^\top Ru_k`; returns (K, S).
+
+    u[k] = −K x[k], :math:`S = A^\top SA - A^\top SB(R + B^\top SB)^{-1}B^\top SA + Q`
+    (the stabilising solution, scipy's generalised-eigenvalue solver), so Q
+    may be semidefinite (Q = cᵀc). (A, B) must be stabilisable and Q must see
+    every mode on the unit circle (``ValueError`` otherwise). Drake's DARE is
+    not used: it aborts the process (SystemExit) when Q is semidefinite up
+    to rounding.
+    """
     A, B, _, _ = state_space(A, B)
     Q, R = _check_weights(Q, R, A.shape[0], B.shape[1])
-    return DiscreteTimeLinearQuadraticRegulator(A, B, Q, R)
+    _check_riccati(A, B, Q, 1.0)
+    try:
+        S = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as error:
+        raise ValueError(f"the discrete Riccati equation could not be solved: {error}") from None
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+    if not np.all(np.abs(np.linalg.eigvals(A - B @ K)) < 1.0):
+        raise ValueError("the discrete Riccati equation has no stabilising solution here")
+    return K, S
 
 
 def finite_horizon_dlqr(A, B, Q, R, horizon: int, Qf=None):
@@ -123,7 +192,7 @@ def finite_horizon_dlqr(A, B, Q, R, horizon: int, Qf=None):
         raise ValueError(f"horizon must be a positive integer; found {horizon!r}")
     P = [None] * (horizon + 1)
     K = [None] * horizon
-    P[horizon] = Q if Qf is None else as_matrix("Qf", Qf, Q.shape)
+    P[horizon] = Q if Qf is None else _check_weights(Qf, R, *B.shape, q_name="Qf")[0]
     for k in range(horizon - 1, -1, -1):
         Pn = P[k + 1]
         K[k] = np.linalg.solve(R + B.T @ Pn @ B, B.T @ Pn @ A)
@@ -132,16 +201,21 @@ def finite_horizon_dlqr(A, B, Q, R, horizon: int, Qf=None):
 
 
 def finite_horizon_lqr(A, B, Q, R, t_final: float, Qf=None):
-    """Continuous finite-horizon LQR (Drake's); the result holds the K(t) and S(t) trajectories."""
+    """Continuous finite-horizon LQR on [0, t_final] (Drake's); the result holds K(t) and S(t).
+
+    ``t_final`` [s] must be finite and > 0, ``Qf`` symmetric positive semidefinite
+    (checked here: Drake aborts the process on either).
+    """
     A, B, _, _ = state_space(A, B)
     Q, R = _check_weights(Q, R, A.shape[0], B.shape[1])
+    t_final = check_positive("t_final", t_final)
     n, m = B.shape
     system = LinearSystem(A, B, np.zeros((0, n)), np.zeros((0, m)))
     context = system.CreateDefaultContext()
     system.get_input_port().FixValue(context, np.zeros(m))
     options = FiniteHorizonLinearQuadraticRegulatorOptions()
     if Qf is not None:
-        options.Qf = as_matrix("Qf", Qf, Q.shape)
+        options.Qf = _check_weights(Qf, R, n, m, q_name="Qf")[0]
     return FiniteHorizonLinearQuadraticRegulator(system, context, 0.0, t_final, Q, R, options)
 
 

@@ -42,9 +42,30 @@ class LoopSpec:
     fixed_inputs: dict = field(default_factory=dict)
     output_index: int = 0  # which measurement the step response shows
 
+    # ``x_controller=None``: the controller's running state at the operating point,
+    # ``controller.operating_state(inputs, control)`` when the block defines it (PIDs
+    # do: settled derivative, integral holding u_plant), else its default state.
+
 
 def _abcd(linear):
     return linear.A(), linear.B(), linear.C(), linear.D()
+
+
+def _controller_state(spec: LoopSpec, fixed: dict, y_op) -> np.ndarray:
+    """``spec.x_controller``, or the controller's running state at the operating point."""
+    if spec.x_controller is not None:
+        return np.asarray(spec.x_controller, float).reshape(-1)
+    controller = spec.controller
+    if hasattr(controller, "operating_state"):
+        inputs = {name: np.asarray(value, float) for name, value in fixed.items()}
+        inputs[spec.controller_input] = np.asarray(y_op, float)
+        return np.asarray(controller.operating_state(inputs, spec.u_plant), float).reshape(-1)
+    context = controller.CreateDefaultContext()
+    if context.num_continuous_states():
+        return context.get_continuous_state_vector().CopyToVector()
+    groups = range(context.num_discrete_state_groups())
+    parts = [context.get_discrete_state(i).CopyToVector() for i in groups]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def _period(system) -> float | None:
@@ -69,15 +90,16 @@ class LinearLoop:
             input_port=spec.plant_input,
             output_port=spec.plant_output,
             equilibrium=False,
+            x_name="x_plant",
+            u_name="u_plant",
         )
         if np.any(plant.D() != 0):
             raise ValueError("the plant output feeds through its input; break the loop elsewhere")
-        y_op = plant.C() @ np.asarray(spec.x_plant, float) + plant.y0()
+        y_op = plant.C() @ np.asarray(spec.x_plant, float).reshape(-1) + plant.y0()
         fixed = dict(spec.fixed_inputs)
         if spec.reference_input is not None:
             fixed[spec.reference_input] = spec.reference
-        nk = spec.controller.CreateDefaultContext().num_total_states()
-        xk = np.zeros(nk) if spec.x_controller is None else np.asarray(spec.x_controller, float)
+        xk = _controller_state(spec, fixed, y_op)
 
         def controller_wrt(port, others):
             return linearize(
@@ -88,6 +110,12 @@ class LinearLoop:
                 output_port=spec.controller_output,
                 fixed_inputs=others,
                 equilibrium=False,
+                x_name="x_controller",
+                u_name=(
+                    "reference"
+                    if port == spec.reference_input
+                    else f"the plant output {spec.plant_output!r} read by {port!r}"
+                ),
             )
 
         ctrl = controller_wrt(
@@ -101,7 +129,7 @@ class LinearLoop:
             ref = controller_wrt(spec.reference_input, others)
             reference = (ref.B(), ref.D())
         # A stateless controller (static gain) adopts the plant's time base.
-        periods = {_period(plant)} if nk == 0 else {_period(plant), _period(ctrl)}
+        periods = {_period(plant)} if xk.size == 0 else {_period(plant), _period(ctrl)}
         if len(periods) != 1:
             found = ", ".join(sorted(map(str, periods)))
             raise ValueError(f"plant and controller must share a time base; found periods {found}")

@@ -45,6 +45,21 @@ def step_metrics(t, y, reference: float, *, y0: float = 0.0, band: float = 0.02)
     t, y = np.asarray(t, float), np.asarray(y, float)
     if t.shape != y.shape or t.ndim != 1 or t.size < 3:
         raise ValueError(f"t and y must be equal 1-D arrays; found {t.shape} and {y.shape}")
+    for name, values in (("t", t), ("y", y)):
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise ValueError(
+                f"{name} must be finite; found {values[bad[0]]} at index {bad[0]} "
+                f"({bad.size} non-finite samples)"
+            )
+    if np.any(np.diff(t) < 0):
+        k = int(np.flatnonzero(np.diff(t) < 0)[0])
+        raise ValueError(
+            f"t must be non-decreasing; found t[{k}] = {t[k]} > t[{k + 1}] = {t[k + 1]}"
+        )
+    for name, value in (("reference", reference), ("y0", y0)):
+        if not np.isfinite(value):
+            raise ValueError(f"{name} must be finite; found {value}")
     step = reference - y0
     if step == 0:
         raise ValueError("reference equals the initial value: no step to measure")

@@ -360,74 +360,103 @@ def _rebuild_and_solve(mpc, x0, u_prev):
     prog.AddQuadraticCost(mpc.P, q, z, is_convex=True)
     finite = np.isfinite(lo) | np.isfinite(hi)
     prog.AddLinearConstraint(mpc.Aqp[finite], lo[finite], hi[finite], z)
-    return Solve(prog).GetSolution(z)
+    return mpc.inputs(Solve(prog).GetSolution(z), x0)
+
+
+# (solver, form) pairs timed by `bench mpc`; "clarabel" is the interior point alone.
+MPC_PEERS = (
+    ("daqp", "prestabilised"),
+    ("daqp", "condensed"),
+    ("proxsuite", "sparse"),
+    ("osqp", "sparse"),
+    ("osqp", "prestabilised"),
+    ("admm", "condensed"),
+    ("clarabel", "sparse"),
+)
 
 
 @benchmark("mpc")
 def bench_mpc(session: Session) -> dict:
-    """Cart-pole MPC (|u| ≤ 10 N, |x| ≤ 1 m soft, dt = 1/64 s) along a closed-loop run:
-    per-step solve time of the persistent OSQP workspace vs rebuilding the Drake program,
-    and |u − u_exact| against Clarabel on the same QP, at N = 10, 30, 100."""
+    """Cart-pole MPC (|u| ≤ 10 N, |Δu| ≤ 2 N per step, |x| ≤ 1 m soft, dt = 1/64 s) on the
+    QPs of one closed-loop run, at N = 10, 30, 100: every solver (persistent workspace,
+    warm-started along the run) and the rebuild-the-program baseline on the same QPs;
+    median, p99 and max time per step and max |u − u_exact| (u_exact: Clarabel on the
+    prestabilised QP, polished to its active set's KKT solution). ``fastest_exact`` names the
+    fastest solver within 1e-6 N of the exact input on every step."""
     from modelfirst.analysis.linear import discretize, linearize
     from modelfirst.systems.controllers.mpc import MpcConfig, MpcQp
-    from modelfirst.systems.plants import CartPole, Plant
 
     model = CartPole()
     eq = model.upright()
     lin = linearize(Plant(model), eq.x, eq.u)
     Ad, Bd = discretize(lin.A(), lin.B(), 1 / 64)
-    rows = []
-    horizons = (10, 30, 100)
-    for k, N in enumerate(horizons):
+    track = np.array([1.0, np.inf, np.inf, np.inf])
+    rows, horizons = [], (10, 30, 100)
+
+    def problem(N, solver, form):
         config = MpcConfig(
             horizon=N,
             Q=np.diag([10.0, 10.0, 1.0, 1.0]),
             R=[[0.1]],
-            u_min=-10,
-            u_max=10,
-            x_min=[-1, -np.inf, -np.inf, -np.inf],
-            x_max=[1, np.inf, np.inf, np.inf],
-            time_limit=0.02,
+            u_min=eq.u - 10,
+            u_max=eq.u + 10,
+            du_max=2.0,
+            x_min=eq.x - track,
+            x_max=eq.x + track,
+            solver=solver,
+            form=form,
         )
-        mpc = MpcQp(Ad, Bd, config)
-        # Pass 1: our controller alone along the closed loop (as it runs in the block).
-        x, u_prev, warm = np.array([0.6, 0.3, 1.5, 0.0]), None, None
-        visited, ours, statuses, applied = [], [], [], []
+        return MpcQp(Ad, Bd, config, x_op=eq.x, u_op=eq.u)
+
+    for k, N in enumerate(horizons):
+        # The QPs of one closed loop (the exact MPC applied), and their exact inputs.
+        exact_qp = problem(N, "daqp", "prestabilised")  # well conditioned at every N
+        x, u_prev, steps = eq.x + np.array([0.6, 0.3, 1.5, 0.0]), eq.u.copy(), []
         for _ in range(150):
-            visited.append((x.copy(), u_prev))
-            z, status, _, seconds = mpc.solve(x, u_prev=u_prev, warm=warm)
-            ours.append(seconds)
-            statuses.append(status)
-            u = mpc.inputs(z[0])[:1] if status in ("solved", "inaccurate") else -mpc.K @ x
-            applied.append(u[0] if status == "solved" else None)
-            warm = mpc.shift(z) if z is not None else None
-            x = Ad @ x + Bd @ np.clip(u, -10, 10)
-            u_prev = np.clip(u, -10, 10)
-        # Pass 2: the exact solve and the rebuild baseline on the same QPs.
-        rebuild, errors = [], []
-        for (x, u_prev), u in zip(visited, applied, strict=True):
-            exact = mpc.inputs(mpc.solve_exact(x, u_prev=u_prev))[0]
-            start = time.perf_counter()
-            _rebuild_and_solve(mpc, x, u_prev)
-            rebuild.append(time.perf_counter() - start)
-            if u is not None:
-                errors.append(abs(u - exact))
-        ours_ms, rebuild_ms = np.array(ours) * 1e3, np.array(rebuild) * 1e3
-        rows.append(
-            {
-                "case": f"cart-pole MPC, N = {N} ({mpc.form} QP)",
-                "ours": "persistent OSQP workspace, warm-started",
-                "median_ms": float(np.median(ours_ms)),
-                "p99_ms": float(np.percentile(ours_ms, 99)),
-                "max_ms": float(ours_ms.max()),
-                "over_20ms_fraction": float(np.mean(ours_ms > 20)),
-                "stalled_steps": int(sum(s != "solved" for s in statuses)),
-                "max_abs_u_error_vs_exact": float(max(errors)) if errors else None,
-                "baseline": "rebuild MathematicalProgram + Solve each step",
-                "baseline_median_ms": float(np.median(rebuild_ms)),
-                "speedup": float(np.median(rebuild_ms) / np.median(ours_ms)),
+            exact = exact_qp.solve_exact(x, u_prev=u_prev).inputs
+            steps.append((x.copy(), u_prev.copy(), exact))
+            u_prev = exact[0]
+            x = eq.x + Ad @ (x - eq.x) + Bd @ (u_prev - eq.u)
+        results = {}
+        for solver, form in MPC_PEERS:
+            mpc = problem(N, "daqp" if solver == "clarabel" else solver, form)
+            times, errors, capped, warm = [], [], 0, None
+            for x, u_prev, exact in steps:
+                if solver == "clarabel":
+                    start = time.perf_counter()
+                    inputs = mpc.solve_exact(x, u_prev=u_prev, polish=False).inputs
+                    times.append(time.perf_counter() - start)
+                else:
+                    solution = mpc.solve(x, u_prev=u_prev, warm=warm)
+                    times.append(solution.seconds)
+                    capped += solution.status != "solved"
+                    inputs, warm = solution.inputs, solution.warm
+                errors.append(np.inf if inputs is None else float(np.abs(inputs - exact).max()))
+            ms = np.array(times) * 1e3
+            results[solver, form] = {
+                "case": f"cart-pole MPC, N = {N}",
+                "solver": solver,
+                "form": form,
+                "median_ms": float(np.median(ms)),
+                "p99_ms": float(np.percentile(ms, 99)),
+                "max_ms": float(ms.max()),
+                "steps_not_solved": int(capped),
+                "max_abs_u_error_vs_exact": float(max(errors)),
             }
-        )
+        rebuild, sparse_qp = [], problem(N, "daqp", "sparse")
+        for x, u_prev, _ in steps[:30]:
+            start = time.perf_counter()
+            _rebuild_and_solve(sparse_qp, x, u_prev)
+            rebuild.append(time.perf_counter() - start)
+        baseline = float(np.median(rebuild) * 1e3)
+        exact_rows = [r for r in results.values() if r["max_abs_u_error_vs_exact"] <= 1e-6]
+        fastest = min(exact_rows, key=lambda r: r["median_ms"]) if exact_rows else None
+        for row in results.values():
+            row["baseline"] = "rebuild MathematicalProgram + Solve each step (sparse QP)"
+            row["baseline_median_ms"] = baseline
+            row["speedup_vs_baseline"] = baseline / row["median_ms"]
+            row["fastest_exact"] = fastest is not None and row is fastest
+            rows.append(row)
         session.progress((k + 1) / len(horizons), "bench mpc")
     return {"benchmark": "mpc", "rows": rows}
 

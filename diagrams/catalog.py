@@ -50,7 +50,7 @@ class Entry:
 BENCHMARKS = {
     "plants": "plant dynamics and simulation: batch numpy vs per-state Drake, Python vs C++",
     "planners": "grid A* vs scipy Dijkstra and heapq A*; OMPL sampling planners",
-    "mpc": "MPC QP solvers along a closed loop against an exact solve",
+    "mpc": "MPC QP solvers (ours, daqp, proxsuite, OSQP, Clarabel) on one closed loop's QPs",
     "hw": "MAVLink bridge step and loop jitter in the paced loop vs a pymavlink round trip",
     "cli": "start-up of modelfirst --help and list vs importing pydrake.systems.framework",
 }
@@ -60,7 +60,7 @@ PENDULUM_LQR = dict(period=1.0 / 128.0, q_theta=10.0, q_theta_dot=1.0, r=0.1)
 
 SWING_PARAMETERS = dict(duration=20.0, gain=1.0, r=1.0, theta0=0.05)
 
-MPC_PARAMETERS = dict(duration=6.0, period=1.0 / 64.0, horizon=30, r=0.1, solver="osqp")
+MPC_PARAMETERS = dict(duration=6.0, period=1.0 / 64.0, horizon=30, r=0.1, solver="daqp")
 
 PLAN_PARAMETERS = dict(
     connectivity=8,
@@ -81,7 +81,8 @@ CAR_PARAMETERS = dict(
     goal_x=9.0,
     goal_y=9.0,
     goal_theta=math.pi / 2,
-    max_time=1.0,
+    max_time=1.0,  # [s] wall-clock budget
+    max_checks=0,  # collision checks budget (0: none; deterministic for a seed)
     seed=0,
 )
 
@@ -386,7 +387,8 @@ SCENARIOS: tuple[Entry, ...] = (
         module="optimal",
         description=(
             "Constrained linear MPC (|u| ≤ u_max, |x| ≤ x_max soft, Riccati terminal cost, "
-            "persistent OSQP workspace) on the nonlinear cart-pole, started near the track limit."
+            "daqp, exact) on the nonlinear cart-pole, started near the track limit; every applied "
+            "input checked against Clarabel's solve of the same QP."
         ),
         metrics=(
             "max_abs_u",
@@ -394,6 +396,7 @@ SCENARIOS: tuple[Entry, ...] = (
             "final_angle_error_rad",
             "solve_time_median_ms",
             "steps_fallback",
+            "max_u_error_vs_exact",
         ),
         parameters={
             "u_max": 10.0,
@@ -409,7 +412,13 @@ SCENARIOS: tuple[Entry, ...] = (
         "pendulum-mpc",
         module="optimal",
         description=("Constrained linear MPC for the torque-limited pendulum near the top."),
-        metrics=("max_abs_u", "final_angle_error_rad", "solve_time_median_ms", "steps_fallback"),
+        metrics=(
+            "max_abs_u",
+            "final_angle_error_rad",
+            "solve_time_median_ms",
+            "steps_fallback",
+            "max_u_error_vs_exact",
+        ),
         parameters={
             "u_max": 5.0,
             "x_max": math.inf,
@@ -425,13 +434,14 @@ SCENARIOS: tuple[Entry, ...] = (
         description=(
             "Challenge ★★★ (2): the pendulum MPC as a QP in the input sequence (|u| ≤ u_max), "
             "solved along a closed-loop run by our FISTA (accelerated projected gradient) and our"
-            " ADMM, against OSQP and an exact interior-point solve: error, iterations, time per "
-            "step against the 20 ms budget."
+            " ADMM, against OSQP, daqp and an exact interior-point solve: error, iterations, "
+            "time per step against the 20 ms budget."
         ),
         metrics=(
             "fista_max_u_error",
             "admm_max_u_error",
             "osqp_max_u_error",
+            "daqp_max_u_error",
             "fista_median_ms",
             "admm_median_ms",
             "osqp_median_ms",
@@ -535,6 +545,7 @@ SCENARIOS: tuple[Entry, ...] = (
             "goal_q1": 0.5,
             "goal_q2": 1.5,
             "max_time": 1.0,
+            "max_checks": 0,
             "seed": 0,
         },
     ),
@@ -581,8 +592,14 @@ SCENARIOS: tuple[Entry, ...] = (
         parameters={
             "v_max": 1.0,
             "goal_tolerance": 0.3,
-            **CAR_PARAMETERS
-            | {"max_time": 30.0, "goal_x": 8.5, "goal_y": 5.0, "goal_theta": math.pi / 2},
+            **{k: v for k, v in CAR_PARAMETERS.items() if k != "max_checks"}
+            | {
+                "max_time": 30.0,
+                "max_propagations": 0,  # calls of the state propagator (0: no budget)
+                "goal_x": 8.5,
+                "goal_y": 5.0,
+                "goal_theta": math.pi / 2,
+            },
         },
     ),
     Entry(

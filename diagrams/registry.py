@@ -5,6 +5,9 @@ namespace of its parameters: the catalogue's defaults overridden by ``--set
 key=value``). Its metadata lives in :mod:`modelfirst.diagrams.catalog`; its module
 registers the function with ``@register(name)`` and is imported when the scenario
 first runs. This module imports no Drake: the CLI's ``list`` and ``--help`` use it.
+
+:meth:`Scenario.run` adds one metric to every scenario that simulates a plant,
+:data:`INPUT_FAULTS` (see there); the catalogue does not list it.
 """
 
 from __future__ import annotations
@@ -84,15 +87,39 @@ class Scenario:
         return params
 
     def run(self, overrides=None, *, session: Session | None = None) -> tuple[dict, ScenarioResult]:
+        """Run with the defaults merged with ``overrides``; returns ``(parameters,
+        result)``, the result's metrics checked against the catalogue and, when the
+        scenario simulated plants that all count, with :data:`INPUT_FAULTS` added."""
         from modelfirst.systems.simulation import Session
 
         params = self.resolve(overrides)
-        result = self.fn(SimpleNamespace(**params), session or Session())
+        session = session if session is not None else Session()
+        before = session.input_faults.copy()
+        result = self.fn(SimpleNamespace(**params), session)
         missing = [m for m in self.metrics if m not in result.metrics]
         if missing:
             raise RuntimeError(f"scenario {self.name!r} did not report metrics {missing}")
+        if INPUT_FAULTS in result.metrics:
+            raise RuntimeError(
+                f"scenario {self.name!r} reports {INPUT_FAULTS!r} itself; the registry adds it"
+            )
+        faults = session.input_faults.since(before)
+        if faults.counted and not faults.uncounted:
+            result.metrics[INPUT_FAULTS] = faults.count
         return params, result
 
+
+INPUT_FAULTS = "input_faults"
+"""The metric :meth:`Scenario.run` adds: an int, the number of times a plant replaced a
+non-finite input by its safe input, summed over every ``Plant`` the scenario simulated
+through its session (inner searches on :meth:`Session.quiet` sessions included; what one
+fault is — a plant update, or a simulator step of a continuous plant — is said by the
+``Plant``'s docstring). It is present when the scenario simulated at least one plant and
+every one of them counted (``Plant(model, count_input_faults=True)``, as
+:func:`~modelfirst.systems.simulation.simulate_plant` builds them); absent when no plant
+was simulated (planning, kinematics, Monte Carlo in numpy, a hardware session through a
+bridge) or when one of the plants could not count (a 0 would claim a check that did not
+happen)."""
 
 _SCENARIOS = {entry.name: Scenario(entry) for entry in sorted(SCENARIOS, key=lambda e: e.name)}
 _IMPLEMENTATIONS: dict[str, tuple[Callable, Callable | None]] = {}

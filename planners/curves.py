@@ -100,6 +100,7 @@ class KinodynamicResult:
     durations: np.ndarray  # (k,) [s]
     planning_time_s: float
     reason: str = ""
+    propagations: int = 0  # calls of the state propagator (the iteration count)
 
 
 KINODYNAMIC_PLANNERS = {"rrt": oc.RRT, "est": oc.EST, "kpiece": oc.KPIECE1}
@@ -121,6 +122,7 @@ def plan_kinodynamic(
     max_steps: int = 20,
     planner: str = "rrt",
     max_time: float = 5.0,
+    max_propagations: int | None = None,
     seed: int = 0,
 ) -> KinodynamicResult:
     """Plan controls of a planar vehicle (state x, y, θ) with its own dynamics.
@@ -131,6 +133,13 @@ def plan_kinodynamic(
     ``speed_bound·step/2`` (+1 mm): between two checked states it cannot move
     farther than that, and the continuous motion stays free. ``speed_bound``
     [m/s] defaults to the largest |control[0]| (the speed of a car).
+
+    Budgets: the planner stops at the first solution reaching the goal within
+    ``goal_tolerance``, or at ``max_propagations`` calls of the state propagator
+    (deterministic for a given seed and call sequence; ``result.propagations``
+    says how many were made), or after ``max_time`` [s] of wall clock, whichever
+    comes first. With ``max_propagations``, give ``max_time`` generously: it is
+    then a safety net, so that the outcome does not depend on the machine's speed.
     """
     if planner not in KINODYNAMIC_PLANNERS:
         raise ValueError(f"unknown planner {planner!r}; valid: {', '.join(KINODYNAMIC_PLANNERS)}")
@@ -155,7 +164,10 @@ def plan_kinodynamic(
     setup = oc.SimpleSetup(controls)
     setup.setStateValidityChecker(lambda state: not grown.collides(se2.read(state)))
 
+    propagations = [0]
+
     def propagate(state, control, duration, result):
+        propagations[0] += 1
         u = np.array([control[i] for i in range(model.num_inputs)])
         x = rk4_step(model, se2.read(state), u, duration, max(1, round(duration / step)))
         se2.write(result, x)
@@ -169,8 +181,18 @@ def plan_kinodynamic(
     se2.write(g, goal)
     setup.setStartAndGoalStates(s, g, goal_tolerance)
     setup.setPlanner(KINODYNAMIC_PLANNERS[planner](si))
+    deadline = time.perf_counter() + max_time
+
+    def stop() -> bool:  # evaluated in this thread by the control planners
+        over_budget = max_propagations is not None and propagations[0] >= max_propagations
+        return over_budget or time.perf_counter() > deadline
+
+    condition = ob.plannerOrTerminationCondition(
+        ob.PlannerTerminationCondition(stop),
+        ob.exactSolnPlannerTerminationCondition(setup.getProblemDefinition()),
+    )
     clock = time.perf_counter()
-    setup.solve(max_time)
+    setup.solve(condition)
     elapsed = time.perf_counter() - clock
     if not setup.haveExactSolutionPath():
         empty = np.zeros((0, model.num_inputs))
@@ -181,6 +203,7 @@ def plan_kinodynamic(
             np.zeros(0),
             elapsed,
             "no exact solution within the budget",
+            propagations[0],
         )
     path = setup.getSolutionPath()
     states = np.array([se2.read(path.getState(i)) for i in range(path.getStateCount())])
@@ -192,7 +215,7 @@ def plan_kinodynamic(
     )
     durations = np.array([path.getControlDuration(i) for i in range(path.getControlCount())])
     states[:, 2] = np.unwrap(states[:, 2])
-    return KinodynamicResult(True, states, inputs, durations, elapsed)
+    return KinodynamicResult(True, states, inputs, durations, elapsed, "", propagations[0])
 
 
 def replay(model: PlantModel, result: KinodynamicResult, start, *, session):

@@ -13,15 +13,28 @@ state; the count of colliding states is part of the result.
 Randomness: OMPL's global seed can be set once per process
 (``ompl.util.RNG.setSeed``); :func:`plan` sets it from ``seed`` on first use,
 so a CLI invocation with a given seed is reproducible, and successive plans
-in one process draw fresh, still deterministic, random streams. Budgets are a
-wall-time limit and/or a count of collision checks (deterministic) for the
-tree planners; PRM and PRM* take the time limit only (OMPL evaluates their
-termination condition from a helper thread, where a Python callable would
-deadlock on the GIL).
+in one process draw fresh, still deterministic, random streams.
+
+Budgets: ``max_checks``, a count of collision checks (deterministic: for a seed
+and a sequence of plans in the process, the outcome does not depend on the
+machine's speed), and ``max_time``, a
+wall-clock limit [s] (with ``max_checks``, a safety net only). The tree planners
+take both through one OMPL termination condition. PRM and PRM* cannot: OMPL's
+``PRM::solve`` evaluates its termination condition from a helper thread, where a
+Python callable would deadlock on the GIL, and it grows the roadmap in timed
+slices. Under ``max_checks`` they are therefore driven here, in the calling
+thread: the query's start and goal are added as milestones first, then the
+roadmap grows (``growRoadmap``) and expands (``expandRoadmap``) in slices of
+checks, 2 : 1 as OMPL's PRM does, and it is queried by Dijkstra on the roadmap's
+edges (every edge passed the exact motion check); PRM stops at the first slice
+whose roadmap joins start and goal, PRM* spends its whole budget (then the
+shortest roadmap path). Without ``max_checks`` they run OMPL's own ``solve``
+under the time limit.
 """
 
 from __future__ import annotations
 
+import heapq
 import itertools
 import time
 from dataclasses import dataclass
@@ -44,6 +57,7 @@ PLANNERS = {
     "prmstar": og.PRMstar,
 }
 ROADMAP_PLANNERS = ("prm", "prmstar")
+ROADMAP_SLICE = 200  # [checks] of one growRoadmap slice under max_checks (expandRoadmap: half)
 _SEED = {"value": None}
 
 
@@ -219,6 +233,22 @@ def plan(
 ) -> SamplingResult:
     """Plan from ``start`` to ``goal`` (configurations) in ``space`` avoiding obstacles.
 
+    Parameters
+    ----------
+    planner : str
+        One of :data:`PLANNERS`.
+    max_time : float
+        Wall-clock budget [s]. RRT, RRT-Connect and PRM stop at their first solution
+        or at it; RRT*, Informed RRT* and PRM* use all of it. With ``max_checks`` it is
+        only a safety net: give it generously, so that the outcome never depends on
+        the machine's speed.
+    max_checks : int or None
+        Budget of collision checks (state and motion checks counted by the
+        checker): deterministic for a given seed and call sequence. Every planner
+        takes it; PRM and PRM* are then driven in slices of checks (module text).
+    seed : int
+        Seeds OMPL's global RNG on first use in the process, and the shortcutting.
+
     Raises ``ValueError`` naming the start or goal when it is in collision.
     An unsolved query returns ``success=False`` with a reason.
     """
@@ -263,19 +293,24 @@ def plan(
         over_budget = max_checks is not None and checker.checks - checks_before >= max_checks
         return over_budget or time.perf_counter() > deadline
 
-    # PRM evaluates the termination condition from a helper thread: a Python callable
-    # there would wait for the GIL held by the planning thread (deadlock at join), so
-    # roadmap planners get OMPL's own timer only.
-    budget = (
-        ob.timedPlannerTerminationCondition(max_time)
-        if planner in ROADMAP_PLANNERS
-        else ob.PlannerTerminationCondition(stop)
-    )
-    condition = ob.plannerOrTerminationCondition(
-        budget, ob.exactSolnPlannerTerminationCondition(setup.getProblemDefinition())
-    )
     clock = time.perf_counter()
-    setup.solve(condition)
+    if planner in ROADMAP_PLANNERS and max_checks is not None:
+        _solve_roadmap_within_checks(
+            setup, algorithm, si, space, checker, stop, first_solution=planner == "prm"
+        )
+    else:
+        # PRM evaluates the termination condition from a helper thread: a Python callable
+        # there would wait for the GIL held by the planning thread (deadlock at join), so
+        # roadmap planners without a check budget get OMPL's own timer only.
+        budget = (
+            ob.timedPlannerTerminationCondition(max_time)
+            if planner in ROADMAP_PLANNERS
+            else ob.PlannerTerminationCondition(stop)
+        )
+        condition = ob.plannerOrTerminationCondition(
+            budget, ob.exactSolnPlannerTerminationCondition(setup.getProblemDefinition())
+        )
+        setup.solve(condition)
     elapsed = time.perf_counter() - clock
     tree = _tree(si, algorithm, space)
     if not setup.haveExactSolutionPath():
@@ -303,6 +338,61 @@ def plan(
     return SamplingResult(
         True, planner, final, raw, path_length(space, final), checks, colliding, elapsed, tree
     )
+
+
+def _solve_roadmap_within_checks(setup, algorithm, si, space, checker, stop, *, first_solution):
+    """PRM / PRM* under a check budget, single-threaded (module text): add start and goal
+    as milestones, grow and expand the roadmap in slices of checks until ``stop()`` (or,
+    with ``first_solution``, until start and goal are joined), then put the shortest
+    roadmap path in the problem definition as an exact solution."""
+    # A solve whose (C++) condition already holds: PRM adds the start and goal milestones
+    # (their connections checked here, in this thread), its helper thread returns at once.
+    setup.solve(ob.timedPlannerTerminationCondition(0.0))
+    grow = True
+    while not stop() and not (first_solution and _roadmap_path(si, algorithm, space)):
+        slice_end = checker.checks + (ROADMAP_SLICE if grow else ROADMAP_SLICE // 2)
+        condition = ob.PlannerTerminationCondition(
+            lambda slice_end=slice_end: checker.checks >= slice_end or stop()
+        )
+        (algorithm.growRoadmapPtc if grow else algorithm.expandRoadmapPtc)(condition)
+        grow = not grow
+    path = _roadmap_path(si, algorithm, space)
+    if path is not None:
+        solution = og.PathGeometric(si)
+        for state in path:
+            solution.append(state)
+        setup.getProblemDefinition().addSolutionPath(solution, False, 0.0, algorithm.getName())
+
+
+def _roadmap_path(si, algorithm, space):
+    """The shortest start-to-goal path along the roadmap's edges (Dijkstra, edge length
+    ``space.distance``) as a list of OMPL states, or None when they are not joined."""
+    data = ob.PlannerData(si)
+    algorithm.getPlannerData(data)
+    if data.numStartVertices() == 0 or data.numGoalVertices() == 0:
+        return None
+    n = data.numVertices()
+    points = [space.read(data.getVertex(i).getState()) for i in range(n)]
+    start, goals = (
+        data.getStartIndex(0),
+        {data.getGoalIndex(k) for k in range(data.numGoalVertices())},
+    )
+    best, previous, queue = {start: 0.0}, {}, [(0.0, start)]
+    while queue:
+        d, i = heapq.heappop(queue)
+        if i in goals:
+            chain = [i]
+            while chain[-1] != start:
+                chain.append(previous[chain[-1]])
+            return [data.getVertex(j).getState() for j in reversed(chain)]
+        if d > best[i]:
+            continue
+        for j in data.getEdges(i):
+            step = d + space.distance(points[i], points[j])
+            if step < best.get(j, np.inf):
+                best[j], previous[j] = step, i
+                heapq.heappush(queue, (step, j))
+    return None
 
 
 def densify(space, path, step: float) -> np.ndarray:

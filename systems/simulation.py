@@ -1,7 +1,7 @@
 """Simulation helpers every layer uses: the run-time services handed to a scenario
-(:class:`Session`: a Meshcat to paint in, a progress bar, paced real-time runs) and the
-diagram builders the scenarios share (:func:`simulate_plant`, :func:`feedback`,
-:func:`constant_input`, :func:`run_open_loop`)."""
+(:class:`Session`: a Meshcat to paint in, a progress bar, paced real-time runs, the tally
+of plant input faults) and the diagram builders the scenarios share
+(:func:`simulate_plant`, :func:`feedback`, :func:`constant_input`, :func:`run_open_loop`)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.common import RandomGenerator
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from modelfirst.systems.plants import Plant, PlantModel
@@ -24,12 +24,59 @@ IDLE_GUARD = 2e-4  # [s] before a tick no idle() call starts (one takes up to ~1
 
 
 @dataclass
+class InputFaults:
+    """What the simulations of a :class:`Session` found at their plants' inputs.
+
+    ``count`` is the sum, over every counting :class:`~modelfirst.systems.plants.Plant`
+    (``count_input_faults=True``) of every simulated diagram, of the ``input_faults`` the
+    plant gained during the simulation (times a non-finite input was replaced by the safe
+    input: see the Plant's docstring); ``counted`` is the number of such plant
+    simulations and ``uncounted`` the number of plants simulated without a counter (their
+    substitutions, if any, are unknown). A session and its :meth:`Session.quiet` sessions
+    share one tally.
+    """
+
+    count: int = 0
+    counted: int = 0
+    uncounted: int = 0
+
+    def since(self, before: InputFaults) -> InputFaults:
+        """The faults found after the snapshot ``before`` (a copy taken earlier)."""
+        return InputFaults(
+            self.count - before.count,
+            self.counted - before.counted,
+            self.uncounted - before.uncounted,
+        )
+
+    def copy(self) -> InputFaults:
+        return InputFaults(self.count, self.counted, self.uncounted)
+
+
+def plants_in(system) -> list:
+    """Every float :class:`~modelfirst.systems.plants.Plant` in ``system`` (itself, or
+    inside a Diagram at any depth), in the diagram's order."""
+    if isinstance(system, Plant):
+        return [system]
+    if isinstance(system, Diagram):
+        return [plant for child in system.GetSystems() for plant in plants_in(child)]
+    return []
+
+
+def _fault_counts(plants, root_context) -> list[int]:
+    return [
+        round(plant.GetOutputPort("input_faults").Eval(plant.GetMyContextFromRoot(root_context))[0])
+        for plant in plants
+    ]
+
+
+@dataclass
 class Session:
     """Run-time services handed to a scenario.
 
     ``meshcat`` is ``None`` when nothing is drawn; ``progress_stream`` receives
     a one-line progress bar redrawn in place when it is a terminal (stderr from
-    the CLI); otherwise nothing is drawn.
+    the CLI); otherwise nothing is drawn. ``input_faults`` tallies the plant input
+    faults of every diagram :meth:`simulate` runs (:class:`InputFaults`).
     """
 
     meshcat: Meshcat | None = None
@@ -43,6 +90,7 @@ class Session:
     root_context: object = None  # the context of the last simulate() (the session end reads it)
     idle: Callable[[object], None] | None = None  # (root context) while a real-time run waits
     interrupted_at: float | None = None  # [s] simulated time a real-time run was stopped (Ctrl-C)
+    input_faults: InputFaults = field(default_factory=InputFaults)
     _last: int = field(default=-1, repr=False)
 
     def progress(self, fraction: float, label: str = "") -> None:
@@ -59,8 +107,9 @@ class Session:
         self.progress_stream.flush()
 
     def quiet(self) -> Session:
-        """A session for inner simulations of a search: no Meshcat, no progress bar."""
-        return Session()
+        """A session for inner simulations of a search: no Meshcat, no progress bar; its
+        plant input faults go to this session's tally."""
+        return Session(input_faults=self.input_faults)
 
     def simulate(
         self,
@@ -91,8 +140,16 @@ class Session:
         :attr:`monitor`, a status line goes to the progress stream every second.
         Ctrl-C ends a real-time run early but normally: the loggers keep what they
         have, :attr:`interrupted_at` says when, and the caller reports as usual.
+
+        At the end, every :class:`~modelfirst.systems.plants.Plant` of the diagram goes
+        into :attr:`input_faults`: a counting plant with the ``input_faults`` it gained
+        in this run (so a context simulated again is not counted twice), any other as
+        uncounted.
         """
         self.root_context = context
+        plants = plants_in(diagram)
+        counting = [plant for plant in plants if plant.counts_input_faults]
+        before = _fault_counts(counting, context)
         simulator = Simulator(diagram, context)
         simulator.get_mutable_integrator().set_target_accuracy(accuracy)
         simulator.Initialize()
@@ -108,6 +165,10 @@ class Session:
                 if self.progress_stream is not None:
                     print(f"interrupted at t={self.interrupted_at:.2f}s", file=self.progress_stream)
         diagram.ForcedPublish(context)
+        after = _fault_counts(counting, context)
+        self.input_faults.count += sum(after) - sum(before)
+        self.input_faults.counted += len(counting)
+        self.input_faults.uncounted += len(plants) - len(counting)
         return simulator
 
     def _paced(self, simulator, context, t_final, tick, label):
@@ -148,17 +209,19 @@ def simulate_plant(
     seed: int | None = None,
     log_period: float = LOG_PERIOD,
 ):
-    """Build ``Plant(model)`` + whatever ``drive`` adds, simulate, return the logs.
+    """Build ``Plant(model, count_input_faults=True)`` + whatever ``drive`` adds,
+    simulate, return the logs.
 
     ``drive(builder, plant)`` connects the plant's input (and anything else)
     and returns ``{name: output_port}`` to log besides the plant outputs
-    named in ``logged``. ``painter(meshcat)`` builds a painter wired by name
-    to the plant output of the same name, when the session has a Meshcat.
-    ``seed`` seeds every random source (``SetRandomContext``). Returns
-    ``{name: (t, values)}`` with ``values`` of shape ``(samples, size)``.
+    named in ``logged`` (``"input_faults"`` is one). ``painter(meshcat)`` builds a
+    painter wired by name to the plant output of the same name, when the session has
+    a Meshcat. ``seed`` seeds every random source (``SetRandomContext``). Returns
+    ``{name: (t, values)}`` with ``values`` of shape ``(samples, size)``; the session
+    tallies the plant's input faults (:attr:`Session.input_faults`).
     """
     builder = DiagramBuilder()
-    plant = builder.AddSystem(Plant(model))
+    plant = builder.AddSystem(Plant(model, count_input_faults=True))
     ports = {name: plant.GetOutputPort(name) for name in logged}
     ports.update(drive(builder, plant) or {})
     loggers = {name: LogVectorOutput(port, builder, log_period) for name, port in ports.items()}
@@ -175,7 +238,7 @@ def simulate_plant(
         if model.period is None:
             plant_context.SetContinuousState(np.asarray(x0, float))
         else:
-            plant_context.SetDiscreteState(np.asarray(x0, float))
+            plant_context.SetDiscreteState(0, np.asarray(x0, float))  # group 0: the plant's
     session.simulate(diagram, context, t_final, label=type(model).__name__)
     logs = {}
     for name, logger in loggers.items():

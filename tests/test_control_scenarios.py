@@ -30,7 +30,7 @@ def run_json(capsys, command, *argv):
 def test_motor_p_course_figures(capsys, kp, tau, error):
     # Course: τ = 67 ms and 33 % for Kp = 1; 18 ms and 9 % for Kp = 5.
     m = run_json(capsys, "run", "motor-p", "--set", f"kp={kp}")["metrics"]
-    assert m["time_constant_expected_s"] == pytest.approx(tau)
+    # Measured on the simulated step (the scenario's `*_expected_s` restate its formula).
     assert m["time_constant_s"] == pytest.approx(tau, rel=2e-3)  # 1/256 s log, interpolated
     assert m["static_error_ratio"] == pytest.approx(error, rel=1e-4)
 
@@ -106,11 +106,35 @@ def test_pendulum_kalman_beats_the_raw_derivative(capsys):
     assert m["nis_mean"] == pytest.approx(1.0, abs=0.2)
 
 
+def critical_delay_by_polynomial(A, B, K, max_steps=200):
+    """Oracle, by transfer functions rather than an augmented state: with u_k = −K x_{k−d}
+    on a 2-state, 1-input plant the closed-loop poles (besides z = 0) are the roots of
+    z^d p(z) + n(z), p(z) = det(zI − A), n(z) = K adj(zI − A) B = (K B) z − K (tr A I − A) B.
+    The first d with a root on or outside the unit circle."""
+    n = np.array([(K @ B).item(), -(K @ (np.trace(A) * np.eye(2) - A) @ B).item()])
+    for d in range(max_steps + 1):
+        poly = np.concatenate([np.poly(A), np.zeros(d)])
+        poly[-2:] += n
+        if np.abs(np.roots(poly)).max() >= 1.0:
+            return d
+    return None
+
+
 def test_delay_instability_poles_agree_with_simulation(capsys):
+    from types import SimpleNamespace
+
+    from modelfirst.diagrams.registry import get_scenario
+    from modelfirst.diagrams.scenarios.control import _pendulum_design
+
     out = run_json(capsys, "run", "delay-instability")
     m = out["metrics"]
     assert m["critical_delay_sim_s"] == m["critical_delay_s"]  # same sample
-    assert m["critical_delay_steps"] * out["parameters"]["period"] == m["critical_delay_s"]
+    # The scenario's design (its LQR), the critical delay found independently.
+    p = SimpleNamespace(**get_scenario("delay-instability").resolve({}))
+    _, _, Ad, Bd, K = _pendulum_design(p)
+    d_crit = critical_delay_by_polynomial(Ad, Bd, K)
+    assert m["critical_delay_steps"] == d_crit == 22  # README: 22 samples at 1/128 s
+    assert m["critical_delay_s"] == d_crit * p.period
     # The continuous delay margin of the same loop predicts it to within a sample or two.
     analysis = run_json(capsys, "analyze", "delay-instability")
     assert analysis["critical_delay_s"] == m["critical_delay_s"]

@@ -222,8 +222,9 @@ def test_controller_configuration_errors():
 
 def test_a_car_follows_the_square_with_arcs_it_can_fly():
     """The waypoint follower's car mode on a rover that cannot turn on the spot: every
-    command respects |ω| ≤ v / R_min, and each corner is passed in order no farther than
-    the arc tangent to both legs, R (√2 − 1)."""
+    command is one the car's own steering limit leaves as it is, the turns are flown on
+    arcs of the minimum radius R = L / tan φ_max, and each corner is passed in order no
+    farther than the arc tangent to both legs, R (√2 − 1)."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput
@@ -248,8 +249,20 @@ def test_a_car_follows_the_square_with_arcs_it_can_fly():
     context = diagram.CreateDefaultContext()
     Simulator(diagram, context).AdvanceTo(20.0)
     pose, command = poses.FindLog(context).data().T, commands.FindLog(context).data().T
-    assert np.all(np.abs(command[:, 1]) <= np.abs(command[:, 0]) / radius + 1e-12)
-    assert np.all((command[:, 0] == 0.3) | (command[:, 0] == 0.0))  # never a turn on the spot
+    # Oracle: the car's limiter (Ackermann.limit_yaw_rate, written apart from the
+    # follower) changes no command: none asks for a turn tighter than R, nor on the spot.
+    flown = np.array([car.limit_yaw_rate(v, omega) for v, omega in command])
+    np.testing.assert_array_equal(flown, command[:, 1])
+    # Closed form: where the command stays on the limit, the path is a circle of radius
+    # R (curvature Δθ / Δs over 10 ms steps, the command continuous in between).
+    moving = command[:, 0] > 0.0  # (stopped at the end: no command)
+    on_limit = moving & (np.abs(np.abs(command[:, 1]) - command[:, 0] / radius) < 1e-12)
+    steady = np.flatnonzero(on_limit[:-2] & on_limit[1:-1] & on_limit[2:]) + 1
+    assert steady.size > 100  # the three turns, over a second each
+    heading = np.unwrap(pose[:, 2])
+    step = np.linalg.norm(pose[steady + 1, :2] - pose[steady, :2], axis=1)
+    turn = np.abs(heading[steady + 1] - heading[steady])
+    np.testing.assert_allclose(turn / step, 1 / radius, rtol=1e-5)
     passed = corners_in_order(pose, corners, tolerance=0.35)
     assert np.all(passed[:3] <= radius * (np.sqrt(2) - 1) + 0.01)
     assert passed[-1] <= 0.05 and np.linalg.norm(pose[-1, :2]) <= 0.05  # ends at the start

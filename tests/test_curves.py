@@ -18,6 +18,15 @@ from modelfirst.planners.sampling import densify, plan
 from modelfirst.systems.plants import Ackermann
 
 R = 0.3 / np.tan(np.pi / 6)  # the course's car: L = 0.3 m, φ_max = 30°
+# Budgets are counts (collision checks, propagations), deterministic for a seed and a call
+# sequence; SAFETY_NET [s] is a wall-clock cap that only a hung planner reaches.
+SAFETY_NET = 600.0
+# Dubins RRT stops at its first solution (at most ~1.8k checks in 100 plans); Reeds–Shepp
+# RRT* spends its budget (3k checks: 150 of 150 plans solved; 1k: 99 of 100).
+CAR_CHECKS = {False: 20_000, True: 3_000}
+# Control RRT stops at its first solution: 650–49k propagations in 40 plans of the car
+# (median 7.7k), 2.8k–28k for the unicycle.
+PROPAGATIONS = 200_000
 
 
 def test_dubins_closed_forms():
@@ -53,7 +62,13 @@ def test_car_paths_are_collision_free_and_no_shorter_than_free_space(reverse):
     space = CarSpace((0, 0), (10, 10), radius=R, reverse=reverse)
     start, goal = np.array([1.0, 1.0, 0.0]), np.array([9.0, 9.0, np.pi / 2])
     result = plan(
-        space, checker, start, goal, planner="rrtstar" if reverse else "rrt", max_time=0.5
+        space,
+        checker,
+        start,
+        goal,
+        planner="rrtstar" if reverse else "rrt",
+        max_checks=CAR_CHECKS[reverse],
+        max_time=SAFETY_NET,
     )
     assert result.success and result.colliding_states_in_densified_path == 0
     assert not checker.collides(densify(space, result.path, 0.005)).any()
@@ -73,11 +88,12 @@ def test_kinodynamic_plan_obeys_the_car_limits_when_re_simulated(session):
         control_low=low,
         control_high=high,
         goal_tolerance=0.5,
-        max_time=20.0,
+        max_propagations=PROPAGATIONS,
+        max_time=SAFETY_NET,
         low=(0.0, 0.0),
         high=(6.0, 6.0),
     )
-    assert result.success
+    assert result.success and 0 < result.propagations <= PROPAGATIONS
     assert np.all(result.controls >= low - 1e-12) and np.all(result.controls <= high + 1e-12)
     t, poses = replay(car, result, start, session=session)
     # RK4 planning vs Drake's error-controlled integrator: sub-millimetre agreement.
@@ -95,13 +111,22 @@ def test_kinodynamic_plan_obeys_the_car_limits_when_re_simulated(session):
 
 
 def test_car_scenarios_report_their_metrics(capsys):
-    assert main(["plan", "car-dubins", "--json"]) == 0
+    # A collision-check budget decides; the wall-clock cap is a safety net only.
+    budget = ["--set", "max_checks=20000", "--set", "max_time=600"]
+    assert main(["plan", "car-dubins", *budget, "--json"]) == 0
     out = json.loads(capsys.readouterr().out.splitlines()[0])
     m = out["metrics"]
     assert m["success"] and m["colliding_states_in_densified_path"] == 0
     assert m["min_turning_radius_m"] == pytest.approx(R)
     assert m["path_length_m"] >= m["free_space_length_m"]
     assert m["reverse_fraction"] == 0.0  # Dubins never reverses
+    assert m["collision_checks"] <= 20000
+    # RRT* uses its whole budget (on the clock before: 1 s here, 900k checks under 120 s).
+    assert main(["plan", "car-reeds-shepp", *budget, "--json"]) == 0
+    m = json.loads(capsys.readouterr().out.splitlines()[0])["metrics"]
+    assert m["success"] and m["colliding_states_in_densified_path"] == 0
+    assert 20000 <= m["collision_checks"] <= 25000  # the budget, checked between batches
+    assert m["path_length_m"] >= m["free_space_length_m"]
 
 
 def test_kinodynamic_unicycle_uses_its_own_limits(session):
@@ -118,7 +143,8 @@ def test_kinodynamic_unicycle_uses_its_own_limits(session):
         control_low=low,
         control_high=high,
         goal_tolerance=0.5,
-        max_time=20.0,
+        max_propagations=PROPAGATIONS,
+        max_time=SAFETY_NET,
         low=(0.0, 0.0),
         high=(5.0, 5.0),
     )

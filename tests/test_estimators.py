@@ -76,6 +76,48 @@ def test_time_varying_kf_converges_to_the_steady_state_gain():
     np.testing.assert_allclose(A @ K, L, rtol=1e-6)
 
 
+def kalman_recursion(A, B, C, W, V, x0, P0, inputs, measurements):
+    """Oracle: the textbook discrete Kalman filter written out with numpy ("current"
+    form: predict with the last input, then correct with y_k; k = 0 corrects the prior).
+    Returns x̂_k|k, P_k|k, the innovations and the NIS, step by step."""
+    x, P = np.array(x0, float), np.array(P0, float)
+    out = []
+    for k, (u_last, y) in enumerate(zip(inputs, measurements, strict=True)):
+        if k:
+            x = A @ x + B @ u_last
+            P = A @ P @ A.T + W
+        S = C @ P @ C.T + V
+        K = P @ C.T @ np.linalg.inv(S)
+        nu = y - C @ x
+        x = x + K @ nu
+        P = (np.eye(len(x)) - K @ C) @ P  # equal to Joseph's form for the optimal K
+        out.append((x.copy(), P.copy(), nu, float(nu @ np.linalg.solve(S, nu))))
+    return out
+
+
+def test_time_varying_kf_equals_the_textbook_recursion_on_the_same_data():
+    rng = np.random.default_rng(3)
+    W, V = np.diag([1e-3, 2e-3]), np.array([[5e-3]])
+    x0, P0 = np.array([0.2, -0.1]), 0.1 * np.eye(2)
+    kf = TimeVaryingKalmanFilter(A, B, C, W, V, period=0.1, x0=x0, P0=P0)
+    context = kf.CreateDefaultContext()
+    inputs = rng.normal(0.0, 1.0, (60, 1))  # inputs[k]: applied over the period before k
+    measurements = rng.normal(0.0, 0.5, (60, 1))  # any data: the filters must agree on it
+    expected = kalman_recursion(A, B, C, W, V, x0, P0, inputs, measurements)
+    for u, y, (x, P, nu, nis) in zip(inputs, measurements, expected, strict=True):
+        step(kf, context, u, y)
+        np.testing.assert_allclose(
+            kf.GetOutputPort("estimated_state").Eval(context), x, rtol=1e-9, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            kf.GetOutputPort("covariance").Eval(context).reshape(2, 2), P, rtol=1e-9, atol=1e-14
+        )
+        np.testing.assert_allclose(
+            kf.GetOutputPort("innovation").Eval(context), nu, rtol=1e-9, atol=1e-12
+        )
+        assert kf.GetOutputPort("nis").Eval(context)[0] == pytest.approx(nis, rel=1e-9)
+
+
 def test_kalman_filter_is_consistent_on_seeded_monte_carlo():
     # 300 runs × 40 steps of x+ = A x + B u + w, y = C x + v: the filter's own
     # covariance must match the actual error spread, and NIS must average p = 1.
@@ -243,9 +285,22 @@ def test_drakes_continuous_observers_work_on_our_plants():
     observer.GetInputPort("observed_system_input").FixValue(obs_context, u)
     expected = motor.A @ xhat + motor.B @ u + L @ (y - xhat)
     np.testing.assert_allclose(observer.EvalTimeDerivatives(obs_context).CopyToVector(), expected)
-    # The Kalman builder linearises our plant through AutoDiffXd.
-    kalman = SteadyStateKalmanFilter(plant, context, W=np.diag([1e-3, 1e-3]), V=1e-2 * np.eye(2))
-    assert kalman.GetOutputPort("estimated_state").size() == 2
+    # The Kalman builder linearises our plant through AutoDiffXd. Oracle: the steady-state
+    # gain of the continuous filter from scipy's Riccati solver, L = P Cᵀ V⁻¹ with
+    # A P + P Aᵀ − P Cᵀ V⁻¹ C P + W = 0 (C = I: the output is the full state).
+    from scipy.linalg import solve_continuous_are
+
+    W, V = np.diag([1e-3, 1e-3]), 1e-2 * np.eye(2)
+    kalman = SteadyStateKalmanFilter(plant, context, W=W, V=V)
+    P = solve_continuous_are(motor.A.T, np.eye(2), W, V)
+    np.testing.assert_allclose(kalman.L(), P @ np.linalg.inv(V), rtol=1e-8)
+    # And the filter runs the observer law with that gain.
+    kf_context = kalman.CreateDefaultContext()
+    kf_context.SetContinuousState(xhat)
+    kalman.GetInputPort("observed_system_output").FixValue(kf_context, y)
+    kalman.GetInputPort("observed_system_input").FixValue(kf_context, u)
+    expected = motor.A @ xhat + motor.B @ u + kalman.L() @ (y - xhat)
+    np.testing.assert_allclose(kalman.EvalTimeDerivatives(kf_context).CopyToVector(), expected)
 
 
 def test_ramp_error_of_a_type_1_loop_is_slope_over_kv():

@@ -26,10 +26,12 @@ def random_grid(rng, size=40, density=0.3):
 
 @pytest.mark.parametrize("connectivity", [4, 8])
 def test_astar_cost_equals_dijkstra_on_seeded_random_grids(rng, connectivity):
+    outcomes = []  # reachable or not, by the oracle
     for _ in range(20):
         grid = random_grid(rng)
         result = astar_cells(grid, (0, 0), (39, 39), connectivity=connectivity)
         oracle = grid_distance(~grid.occupied, (0, 0), (39, 39), diagonal=connectivity == 8)
+        outcomes.append(np.isfinite(oracle))
         if np.isinf(oracle):
             assert not result.success and result.reason == "goal unreachable"
             continue
@@ -46,6 +48,9 @@ def test_astar_cost_equals_dijkstra_on_seeded_random_grids(rng, connectivity):
                 assert not grid.occupied[i, j + dj] and not grid.occupied[i + di, j]
         length = np.where(np.abs(steps).sum(axis=1) == 2, np.sqrt(2), 1.0).sum() * 0.1
         assert length == pytest.approx(result.cost)
+    # Density 0.3 sits near the percolation threshold: both branches are compared with the
+    # oracle on several grids (9 reachable of 20 with this seed).
+    assert 5 <= sum(outcomes) <= 15
 
 
 def test_inflation_matches_a_brute_force_distance_check(rng):
@@ -68,6 +73,7 @@ def test_course_inflation_is_two_cells():
 def test_replanning_equals_fresh_astar(rng):
     grid = random_grid(rng, size=30, density=0.2)
     planner = GridReplanner(grid, (0.05, 0.05), (2.95, 2.95))
+    solved = 0
     for _ in range(15):
         cells = rng.integers(0, 30, size=(5, 2))
         cells = cells[~((cells == 0).all(axis=1) | (cells == 29).all(axis=1))]
@@ -75,7 +81,9 @@ def test_replanning_equals_fresh_astar(rng):
         fresh = astar_cells(planner.grid, (0, 0), (29, 29))
         assert updated.success == fresh.success
         if fresh.success:
+            solved += 1
             assert updated.cost == pytest.approx(fresh.cost, rel=1e-12)
+    assert solved >= 10  # the costs were compared on most updates (15 of 15 with this seed)
     assert planner.searches < 16  # some updates left the plan optimal without a search
 
 
@@ -96,6 +104,7 @@ def test_no_path_is_a_result_and_bad_endpoints_are_errors():
 
 
 def test_string_pulling_and_arcs_stay_free_and_feasible(rng):
+    checked = 0
     for _ in range(10):
         grid = OccupancyGrid.from_shapes(
             (3.0, 3.0),
@@ -107,6 +116,7 @@ def test_string_pulling_and_arcs_stay_free_and_feasible(rng):
         raw = astar(grid, (0.075, 0.075), (2.925, 2.925))
         if not raw.success:
             continue
+        checked += 1
         pulled = string_pull(grid, raw.points)
         assert len(pulled) <= len(raw.points)
         assert all(segment_free(grid, a, b) for a, b in itertools.pairwise(pulled))
@@ -125,6 +135,7 @@ def test_string_pulling_and_arcs_stay_free_and_feasible(rng):
         speed = np.linalg.norm(np.diff(xy, axis=0), axis=1) / np.diff(t)
         assert speed.max() <= 0.5 + 1e-6
         np.testing.assert_allclose(xy[-1], pulled[-1], atol=1e-9)
+    assert checked >= 8  # maps skipped (blocked corner, no path) are few (0 of 10 here)
 
 
 def test_straight_line_timing_is_the_trapezoid():

@@ -1,10 +1,22 @@
 """The rover bridge against the simulated board on loopback (real-time runs of a few
-seconds: the protocol's clocks are wall clocks)."""
+seconds: the protocol's clocks are wall clocks).
+
+Tests that run in real time (a paced loop against a board on sockets) are marked
+``realtime`` and carry a per-test timeout (pytest-timeout; the module's default below
+covers the socket tests that are not paced). They assert protocol facts — phases,
+messages sent and received, counts, sequence numbers, ticks of the simulated clock —
+never a rate or a duration measured on the wall clock, so that they hold on a slow,
+busy machine: the simulated time of a paced run never runs ahead of the wall clock
+that the board and the bridge's machine use, so "by simulated time t" is a lower bound
+on what they have done. Ports come from the OS (``free_udp_port``); every wait on a
+socket or on another thread is bounded and fails with an assertion.
+"""
 
 import collections
 import copy
 import itertools
 import select
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -37,9 +49,45 @@ from modelfirst.hw.session import end_session
 from modelfirst.hw.simboard import HOME, CopterBoard, Faults, RoverBoard
 from modelfirst.hw.telemetry import TELEMETRY_FIELDS, decode_telemetry
 
-PORTS = itertools.count(14600)
-Rig = collections.namedtuple("Rig", "board bridge command simulator log context land ok")
+pytestmark = pytest.mark.timeout(60)  # sockets: a hang fails the test, it does not stall
+Rig = collections.namedtuple("Rig", "board bridge command simulator log context land ok sends")
 TELEMETRY = {name: k for k, name in enumerate(TELEMETRY_FIELDS)}
+HANG_GUARD = 10.0  # [s] a bounded wait for another thread or process (only a bug reaches it)
+
+
+def wait_until(condition, what: str, timeout: float = HANG_GUARD):
+    """Poll ``condition()`` until it holds (a wait for another thread, e.g. the board's,
+    to catch up); an AssertionError naming ``what`` after ``timeout`` [s] of wall clock
+    (a hang guard: it never decides the outcome of a correct program)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"{what}: not within {timeout} s"
+        time.sleep(0.002)
+
+
+def count_sends(link) -> collections.Counter:
+    """What ``link`` is asked to send, by message name, counted synchronously as the
+    bridge's publish events (or a session's stop) call :meth:`MavlinkLink.send`."""
+    sends = collections.Counter()
+    send = link.send
+
+    def counting(name, *fields):
+        sends[name] += 1
+        return send(name, *fields)
+
+    link.send = counting
+    return sends
+
+
+def received_from_autopilot(tlog, kind=None) -> list:
+    """The messages (of ``kind``) that the link received from the autopilot (system 1),
+    in order, as its .tlog recorded them when they were parsed."""
+    replay = mavutil.mavlink_connection(str(tlog))
+    messages = []
+    while (message := replay.recv_match(type=kind)) is not None:
+        if message.get_srcSystem() == 1:
+            messages.append(message)
+    return messages
 
 
 class Command(LeafSystem):
@@ -67,13 +115,14 @@ def rig(tmp_path):
         bridge=RoverBridge,
         command=(0.3, 0.2),
     ):
-        port = next(PORTS)
+        port = free_udp_port()
         board = board(
             f"udpin:127.0.0.1:{port}", faults=faults, signing_key=key, require_signing=require
         ).start()
         link = MavlinkLink(
             f"udpout:127.0.0.1:{port}", signing_key=bridge_key, log=tmp_path / "session.tlog"
         )
+        sends = count_sends(link)
         builder = DiagramBuilder()
         bridge = builder.AddSystem(bridge(link))
         command = builder.AddSystem(Command(command))
@@ -99,6 +148,7 @@ def rig(tmp_path):
             context,
             land,
             ok,
+            sends,
         )
 
     yield make
@@ -115,6 +165,8 @@ def phase(log):
     return Phase(int(log()[-1, 7]))
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_handshake_mode_arming_and_setpoint_tracking(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
@@ -122,8 +174,13 @@ def test_handshake_mode_arming_and_setpoint_tracking(rig):
     assert r.board.mode == ROVER_GUIDED and r.board.armed
     assert r.board.setpoints > 10
     pose = r.bridge.GetOutputPort("pose").Eval(r.bridge.GetMyContextFromRoot(r.context))
-    np.testing.assert_allclose(pose, r.board.state, atol=0.05)  # telemetry at 10 Hz
-    assert r.board.state[0] > 0.05  # it drove forward
+    # The pose is the last position and attitude received (x north, y west, θ = −yaw),
+    # float32 as they travelled; the board moved on since (by how much is a matter of
+    # scheduling, not of the protocol).
+    position = received_from_autopilot(tlog_of(r), "LOCAL_POSITION_NED")[-1]
+    attitude = received_from_autopilot(tlog_of(r), "ATTITUDE")[-1]
+    np.testing.assert_array_equal(pose, [position.x, -position.y, -attitude.yaw])
+    assert pose[0] > 0.05 and r.board.state[0] >= pose[0]  # it drove forward
     # The idle rehearsal (what a paced loop calls between ticks) sends and changes nothing.
     bridge_context = r.bridge.GetMyContextFromRoot(r.context)
     seq, before = r.bridge.link.mav.seq, copy.deepcopy(r.bridge.vehicle_state(bridge_context))
@@ -156,7 +213,7 @@ def test_idle_rehearsal_evaluates_the_upstream_no_more_often():
     for rehearse in (False, True):
         times = []
         builder = DiagramBuilder()
-        link = MavlinkLink(f"udpout:127.0.0.1:{next(PORTS)}")
+        link = MavlinkLink(f"udpout:127.0.0.1:{free_udp_port()}")
         bridge = builder.AddSystem(RoverBridge(link))
         source = builder.AddSystem(Recording(times))
         builder.Connect(source.get_output_port(), bridge.GetInputPort("command"))
@@ -175,7 +232,7 @@ def test_idle_rehearsal_evaluates_the_upstream_no_more_often():
 
 def test_frames_are_byte_identical_to_pymavlink_signed_or_not():
     rng = np.random.default_rng(11)
-    link = MavlinkLink(f"udpout:127.0.0.1:{next(PORTS)}")
+    link = MavlinkLink(f"udpout:127.0.0.1:{free_udp_port()}")
     mav = link.mav
 
     def draws():
@@ -230,7 +287,7 @@ def test_frames_are_byte_identical_to_pymavlink_signed_or_not():
 
 
 def test_send_hands_frames_over_in_order_and_close_sends_them_all(tmp_path):
-    port, key = next(PORTS), bytes(range(32))
+    port, key = free_udp_port(), bytes(range(32))
     peer = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
     peer.setup_signing(key, sign_outgoing=False)  # unsigned or replayed frames are dropped
     link = MavlinkLink(f"udpout:127.0.0.1:{port}", signing_key=key, log=tmp_path / "out.tlog")
@@ -251,7 +308,7 @@ def test_send_hands_frames_over_in_order_and_close_sends_them_all(tmp_path):
 
 
 def test_on_written_reports_every_frame_in_order_after_it_was_queued():
-    port = next(PORTS)
+    port = free_udp_port()
     peer = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
     written = []
     link = MavlinkLink(
@@ -266,11 +323,18 @@ def test_on_written_reports_every_frame_in_order_after_it_was_queued():
 
 def test_a_refused_send_is_counted_and_never_raised():
     link = MavlinkLink(f"udpout:127.0.0.1:{free_udp_port()}")  # nobody listens there
-    for _ in range(5):
+    link.send("heartbeat", 6, 8, 0, 0, 4)
+    # The datagram draws an ICMP port unreachable, which leaves a pending error on the
+    # connected socket (select reports it readable): wait for it, however long the
+    # writer thread and the kernel take, rather than hope it came back in time.
+    readable, _, _ = select.select([link.connection.port], [], [], HANG_GUARD)
+    assert readable, "no ICMP port unreachable came back"
+    for _ in range(4):
         link.send("heartbeat", 6, 8, 0, 0, 4)
-    link.close()
-    # The first datagram draws an ICMP port unreachable; the connected socket then
-    # refuses the next sends: counted (the status line shows them), the loop goes on.
+    link.close()  # waits for the writer thread
+    # The send after the error is refused: counted (the status line shows them), never
+    # raised, and the loop goes on. The first send cannot have been refused (no error
+    # was pending), and each refusal clears the error, so at most the 4 later ones.
     assert 1 <= link.send_errors <= 4
 
 
@@ -278,7 +342,7 @@ def test_fuzzed_datagrams_never_raise_and_the_parser_recovers():
     import socket
 
     rng = np.random.default_rng(5)
-    port = next(PORTS)
+    port = free_udp_port()
     link = MavlinkLink(f"udpin:127.0.0.1:{port}")
     sender = MavlinkLink(f"udpout:127.0.0.1:{port}")
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -288,13 +352,13 @@ def test_fuzzed_datagrams_never_raise_and_the_parser_recovers():
             garbage[0], garbage[1:2] = 0xFD, bytes([int(rng.integers(0, 256))])
         raw.sendto(bytes(garbage), ("127.0.0.1", port))
         if k % 100 == 99:
-            assert select.select([link.connection.port], [], [], 5.0)[0]
+            assert select.select([link.connection.port], [], [], HANG_GUARD)[0]
             link.poll()  # must not raise
     # The parser may be holding a garbage frame (up to 280 bytes): the heartbeats that
     # complete it are lost with it, the next ones come through.
     for _ in range(30):
         sender.send("heartbeat", 6, 8, 0, 0, 4)
-        assert select.select([link.connection.port], [], [], 5.0)[0]
+        assert select.select([link.connection.port], [], [], HANG_GUARD)[0]
         if any(m.get_type() == "HEARTBEAT" for m in link.poll()):
             break
     else:
@@ -306,16 +370,16 @@ def test_fuzzed_datagrams_never_raise_and_the_parser_recovers():
 
 
 def test_poll_after_prefetch_returns_what_was_prefetched():
-    port = next(PORTS)
+    port = free_udp_port()
     peer = MavlinkLink(f"udpin:127.0.0.1:{port}")
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
 
-    def readable():  # wait (5 s at most) for a datagram in link's socket
-        return select.select([link.connection.port], [], [], 5.0)[0]
+    def readable(end=link):  # wait (HANG_GUARD at most) for a datagram in end's socket
+        return select.select([end.connection.port], [], [], HANG_GUARD)[0]
 
     link.send("heartbeat", 6, 8, 0, 0, 4)  # the udpin side learns where to answer
-    while not peer.poll():
-        pass
+    assert readable(peer), "the heartbeat never reached the peer"
+    assert [m.get_type() for m in peer.poll()] == ["HEARTBEAT"]
     peer.send("command_ack", 1, 0)
     assert readable()
     link.prefetch()
@@ -327,6 +391,8 @@ def test_poll_after_prefetch_returns_what_was_prefetched():
     link.close()
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
@@ -342,16 +408,24 @@ def test_link_loss_raises_failsafe_and_recovers_without_rearming(rig):
     assert phase(r.log) == Phase.LINK_LOST and not r.board.armed
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_after_a_blackout_the_rover_holds_still_and_does_not_resume(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
     assert phase(r.log) == Phase.ACTIVE and r.board.command_value[0] == pytest.approx(0.3)
-    active = r.bridge.vehicle_state(r.context).active_time
+    bridge_context = r.bridge.GetMyContextFromRoot(r.context)
+    before = r.bridge.vehicle_state(bridge_context)
+    active, updated = before.active_time, before.updated_at
     r.board.faults.drop_rate = 1.0  # silent for 5 s: the board keeps its GUIDED target
     r.simulator.AdvanceTo(8.5)
     assert phase(r.log) == Phase.LINK_LOST
-    # The mission's clock stopped one heartbeat period after the last heartbeat heard.
-    assert r.bridge.vehicle_state(r.context).active_time <= active + 1.0 + 0.05
+    # The mission's clock stopped one heartbeat period after the last heartbeat heard,
+    # on the machine's own clock (whatever the scheduling made of the wall time between).
+    lost = r.bridge.vehicle_state(r.bridge.GetMyContextFromRoot(r.context))
+    assert lost.active_time == pytest.approx(
+        active + (lost.last_heartbeat + 1.0 - updated), abs=1e-9
+    )
     r.board.faults.drop_rate = 0.0
     r.simulator.AdvanceTo(11.0)
     assert phase(r.log) == Phase.HOLD and r.board.armed  # still GUIDED, still armed
@@ -359,22 +433,33 @@ def test_after_a_blackout_the_rover_holds_still_and_does_not_resume(rig):
     assert "HOLD" in Phase(int(r.log()[-1, 7])).name
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
     assert r.board.command_value[0] == pytest.approx(0.3)
     r.command.value = np.array([np.nan, 0.0])
-    r.simulator.AdvanceTo(3.5)  # the brake (BRAKE_TIME = 0.3 s), and a setpoint in flight
+    r.simulator.AdvanceTo(3.5)  # the brake (BRAKE_TIME = 0.3 s of the bridge's clock)
+    assert r.log()[-1, 11] == CommandFault.NOT_FINITE
+    # What the bridge sent, counted as it sent it; the board handles each setpoint it
+    # receives (none is lost on loopback): wait for it to catch up with the stream.
+    sent = r.sends["set_position_target_local_ned"]
+
+    def board_has_all():
+        return r.board.setpoints == sent
+
+    wait_until(board_has_all, "the board handling every setpoint sent")
     # Zero velocity at once (not the last command for GUID_TIMEOUT), the reason reported.
     assert np.all(r.board.command_value == 0.0)
-    assert r.log()[-1, 11] == CommandFault.NOT_FINITE
-    sent = r.board.setpoints
     r.simulator.AdvanceTo(4.5)
-    assert r.board.setpoints == sent  # then nothing streamed while the command is not finite
+    # Then nothing streamed while the command is not finite (the brake ended within 0.3 s
+    # of the bridge's clock, which runs at least as fast as the simulated time).
+    assert r.sends["set_position_target_local_ned"] == sent and r.board.setpoints == sent
     r.command.value = np.array([0.3, 0.2])
     r.ok.value = np.array([0.0])  # finite, but its source says it is stale
     r.simulator.AdvanceTo(9.5)
-    assert r.board.setpoints == sent
+    assert r.sends["set_position_target_local_ned"] == sent and r.board.setpoints == sent
     assert r.log()[-1, 11] == CommandFault.NOT_OK
     # No heartbeat either since t = 3 s: the board's GCS failsafe (5 s) put it in HOLD,
     # and the bridge does not take control back.
@@ -392,6 +477,8 @@ def test_unhealthy_controller_stops_heartbeat_and_setpoints(rig):
     assert sent.count((M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)) >= 1  # the session's arming
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_the_session_end_is_confirmed_by_the_board_or_reported_unconfirmed(rig):
     r = rig()
     r.simulator.AdvanceTo(2.0)
@@ -408,6 +495,8 @@ def test_the_session_end_is_confirmed_by_the_board_or_reported_unconfirmed(rig):
     assert not r.board.armed  # it did disarm: only the confirmation was lost
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_a_command_beyond_float32_is_a_fault_not_a_crash(rig):
     r = rig()
     r.simulator.AdvanceTo(3.0)
@@ -417,6 +506,8 @@ def test_a_command_beyond_float32_is_a_fault_not_a_crash(rig):
     assert r.log()[-1, 11] == CommandFault.NOT_FINITE and np.all(r.board.command_value == 0.0)
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_arming_denial_is_counted_and_retried(rig):
     r = rig(faults=Faults(deny_arming=True))
     r.simulator.AdvanceTo(3.5)
@@ -426,14 +517,23 @@ def test_arming_denial_is_counted_and_retried(rig):
     assert any(text.startswith("PreArm:") for _, text in vehicle.statustext)  # surfaced
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_lost_messages_are_counted_from_sequence_gaps(rig):
     r = rig(faults=Faults(drop_rate=0.3))
     r.simulator.AdvanceTo(3.0)
     lost = r.log()[-1, 10]
     received = r.bridge.link.connection.mav_count
+    # Oracle: the gaps in the sequence numbers of what was received, from the .tlog (the
+    # board spends a sequence number on each message it drops).
+    seqs = [m.get_seq() for m in received_from_autopilot(tlog_of(r))]
+    gaps = sum((b - a - 1) % 256 for a, b in itertools.pairwise(seqs))
+    assert received == len(seqs) and lost == gaps == r.bridge.link.connection.mav_loss
     assert received > 50 and 0.15 < lost / (lost + received) < 0.45  # 0.3 dropped
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_lost_acks_are_timeouts_and_the_heartbeat_still_confirms(rig):
     r = rig()
     send = r.board._send
@@ -448,6 +548,8 @@ def test_lost_acks_are_timeouts_and_the_heartbeat_still_confirms(rig):
     assert vehicle.denials == vehicle.rejections == 0
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_garbage_bytes_never_crash_the_bridge(rig):
     r = rig(faults=Faults(garbage=0.3))
     r.simulator.AdvanceTo(3.5)
@@ -455,6 +557,8 @@ def test_garbage_bytes_never_crash_the_bridge(rig):
     assert r.log()[-1, 4] > 0  # the bad frames were counted
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_signing_rejects_unsigned_traffic(rig):
     import hashlib
 
@@ -465,6 +569,8 @@ def test_signing_rejects_unsigned_traffic(rig):
     assert phase(r.log) != Phase.ACTIVE
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_signed_bridge_is_accepted_by_a_board_that_requires_signing(rig):
     import hashlib
 
@@ -481,6 +587,8 @@ def odometry_rover(link):
     return MavlinkBridge(link, RoverProfile(message_rates=rates))
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_tlog_replays_with_pymavlink(rig, tmp_path):
     r = rig(bridge=odometry_rover)
     r.simulator.AdvanceTo(3.0)
@@ -498,6 +606,8 @@ def test_tlog_replays_with_pymavlink(rig, tmp_path):
     } <= kinds
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
     from modelfirst.diagrams.cli import main
 
@@ -505,9 +615,12 @@ def test_simboard_cli_rejects_unknown_vehicles_and_addresses(capsys):
     assert "unknown vehicle 'blimp'; valid: rover, copter, motor" in capsys.readouterr().err
     assert main(["simboard", "--listen", "tcp:1.2.3.4:5"]) == 2
     assert "--listen expects udp:HOST:PORT" in capsys.readouterr().err
-    assert main(["simboard", "--listen", f"udp:127.0.0.1:{next(PORTS)}", "--duration", "0.2"]) == 0
+    listen = f"udp:127.0.0.1:{free_udp_port()}"
+    assert main(["simboard", "--listen", listen, "--duration", "0.2"]) == 0
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(120)
 def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, capsys):
     import json
 
@@ -543,9 +656,12 @@ def test_the_same_scenario_runs_on_the_plant_and_through_the_bridge(tmp_path, ca
     status = [line for line in captured.err.splitlines() if " ACTIVE " in line]
     assert len(status) >= 5 and all("link=up armed=1" in line for line in status)
     assert "COMMAND=" not in captured.err and "SEND_ERRORS" not in captured.err
-    assert 95 < m["loop_rate_hz"] < 105
     arrays = np.load(out / "arrays.npz")
     assert arrays["pose"].shape[1] == 3
+    # The paced loop ran every tick of the simulated clock, 0 to 12 s at 10 ms, each
+    # stamped once and in order (how long a tick took is `modelfirst bench hw`'s business).
+    stamps = arrays["loop_stamps"]
+    assert stamps.size == round(12 / 0.01) + 1 and np.all(np.diff(stamps) > 0)
     assert_tlog_ends_with_the_rover_safe_stop(out / "session.tlog")
 
 
@@ -562,6 +678,8 @@ def assert_tlog_ends_with_the_rover_safe_stop(tlog):
     assert last.param1 == 0.0 and sent[-2].vx == 0.0
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(120)
 def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path):
     import json
     import signal
@@ -573,11 +691,19 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
     process = subprocess.Popen(
         [*command, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-    for line in process.stderr:  # the status lines, one a second
-        if " ACTIVE " in line:
-            break
-    process.send_signal(signal.SIGINT)  # Ctrl-C (SIGTERM does the same)
-    stdout, _ = process.communicate(timeout=60)
+    try:
+        for line in process.stderr:  # the status lines, one a second (EOF if it exits)
+            if " ACTIVE " in line:
+                break
+        process.send_signal(signal.SIGINT)  # Ctrl-C (SIGTERM does the same)
+        stdout, _ = process.communicate(timeout=90)  # a hang guard: it stops in seconds
+    finally:  # a failure or the test's timeout: the session stops its board on SIGTERM
+        if process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                process.kill()
     assert process.returncode == 130
     report = json.loads(stdout)
     assert report["stop_confirmed"] and report["armed_at_end"] is False  # waited for it
@@ -588,21 +714,36 @@ def test_ctrl_c_stops_the_vehicle_and_keeps_the_logs_arrays_and_report(tmp_path)
     assert_tlog_ends_with_the_rover_safe_stop(out / "session.tlog")
 
 
-def test_motor_identification_and_speed_loop_through_the_board(capsys):
+@pytest.mark.realtime
+@pytest.mark.timeout(90)
+def test_motor_identification_and_speed_loop_through_the_board(capsys, tmp_path):
     import json
 
     from modelfirst.diagrams.cli import main
 
-    assert main(["hw", "motor-identify", "--json"]) == 0
-    m = json.loads(capsys.readouterr().out)["metrics"]
-    # DcMotor(a = 5, b = 10) behind a 20 ms board delay, sampled at 100 Hz over UDP in
-    # real time. Smith's two-point fit trades τ against θ when the sampled crossing times
-    # shift (τ 0.193–0.206 s, θ 0.015–0.028 s seen); their sum, the 63 % time, is held to
-    # τ + board delay + ~half a telemetry period (0.2 + 0.02 + 0.005 s; 0.221–0.222 seen).
+    assert main(["hw", "motor-identify", "--json", "--out", str(tmp_path)]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    m, voltage = payload["metrics"], payload["parameters"]["voltage"]
+    # DcMotor(a = 5, b = 10) behind a 20 ms board delay. The static gain does not depend
+    # on when samples were taken: 2 (rad/s)/V.
     assert m["gain"] == pytest.approx(2.0, rel=0.02)
-    assert m["time_constant_s"] == pytest.approx(0.2, rel=0.1)
-    assert m["time_constant_s"] + m["delay_s"] == pytest.approx(0.225, abs=0.012)
-    assert 0.01 < m["delay_s"] < 0.06
+    # The session samples the speed at ticks of the simulated clock, which a busy host
+    # paces late: its τ and θ measure the host's scheduling as much as the motor, so they
+    # are only required to be a model. The motor's own time constant is in the board's
+    # timestamps: after the step, ln(1 − ω/ω∞) falls linearly with slope −1/τ, τ = 1/a.
+    assert m["time_constant_s"] > 0 and m["delay_s"] >= 0
+    speed = [
+        (message.time_boot_ms * 1e-3, message.value)
+        for message in received_from_autopilot(tmp_path / "session.tlog", "NAMED_VALUE_FLOAT")
+    ]
+    t, omega = np.array(speed).T
+    final = 2.0 * voltage  # ω∞ = b/a · V
+    settled = np.argmax(omega > 0.95 * final)  # (the tlog goes on with the safe stop)
+    rising = np.flatnonzero(omega[:settled] > 0.05 * final)
+    assert settled > 0 and rising.size >= 20  # 100 Hz samples over the rise (≈ 0.6 s)
+    slope = np.polyfit(t[rising], np.log(1.0 - omega[rising] / final), 1)[0]
+    assert -1.0 / slope == pytest.approx(0.2, rel=0.01)  # float32 values, ms stamps
+    assert omega[settled:].max() == pytest.approx(final, rel=1e-3)  # 2 s = 10 τ after it
     assert main(["hw", "motor-speed-control", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)["metrics"]
     assert abs(m["static_error_ratio"]) < 1e-3 and m["overshoot_percent"] < 5.0
@@ -788,6 +929,8 @@ def ardupilot_copter(link):
     return CopterBridge(link, takeoff_altitude=1.0)
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_ardupilot_copter_takes_off_flies_the_velocity_and_lands(rig):
     r = rig(board=CopterBoard, bridge=ardupilot_copter, command=(0.5, 0.0, 0.0, 0.0))
     r.simulator.AdvanceTo(2.0)  # handshake, arming, take-off requested
@@ -799,7 +942,9 @@ def test_ardupilot_copter_takes_off_flies_the_velocity_and_lands(rig):
     vehicle = r.bridge.vehicle_state(context)
     assert vehicle.phase == Phase.ACTIVE and r.board.setpoints > 10
     state = r.bridge.GetOutputPort("state").Eval(context)
-    np.testing.assert_allclose(state[:3], r.board.state[:3], atol=0.08)  # 20 Hz telemetry
+    # The position is the last LOCAL_POSITION_NED received (x north, y west, z up).
+    position = received_from_autopilot(tlog_of(r), "LOCAL_POSITION_NED")[-1]
+    np.testing.assert_array_equal(state[:3], [position.x, -position.y, -position.z])
     assert state[2] == pytest.approx(1.0, abs=0.1) and state[3] == pytest.approx(0.5, abs=0.1)
     # The message intervals it asked for were applied by the board.
     assert r.board.periods["LOCAL_POSITION_NED"] == pytest.approx(0.05)
@@ -821,6 +966,8 @@ def px4_attitude(link):
     return CopterBridge(link, autopilot="px4", control="attitude", prestream_time=0.3)
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_px4_prestream_rejection_attitude_target_and_offboard_loss(rig):
     hover = 1.5 * 9.81
     r = rig(
@@ -842,6 +989,8 @@ def test_px4_prestream_rejection_attitude_target_and_offboard_loss(rig):
     assert r.log()[-1, 2] == 0.0  # mode_ok is down on link_status
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(150)
 def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
     import json
 
@@ -870,6 +1019,8 @@ def test_copter_velocity_runs_on_the_plant_and_through_the_px4_board(capsys):
     assert "LANDED" in captured.err and "loop=" in captured.err  # the live status lines
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(90)
 def test_board_faults_reach_the_simulated_board_process(capsys):
     import json
 
@@ -933,6 +1084,8 @@ def test_a_serial_link_over_a_pseudo_terminal_sends_and_receives():
         os.close(slave)
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(120)
 def test_a_car_steered_rover_flies_the_square_through_its_board(capsys):
     """`--set steering=car`: the board is car-steered (it cannot turn on the spot) and the
     follower flies arcs within its turning radius; all four corners, reached in order."""
@@ -948,6 +1101,8 @@ def test_a_car_steered_rover_flies_the_square_through_its_board(capsys):
     assert payload["stop_confirmed"] and payload["armed_at_end"] is False
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(180)
 def test_resume_after_a_radio_blackout_flies_every_leg_once_the_link_is_back(capsys):
     """`--on-link-recovery resume` through a 6 s blackout of the board (nothing heard or
     sent either way; its GCS failsafe off, so it stays GUIDED): the mission's clock
@@ -973,6 +1128,8 @@ def test_resume_after_a_radio_blackout_flies_every_leg_once_the_link_is_back(cap
     assert m["square_closure_m"] < 0.1 and payload["stop_confirmed"]
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_an_interrupt_while_the_report_is_made_still_stops_and_reports(capsys, monkeypatch):
     """Ctrl-C / SIGTERM outside the paced loop (here: while the scenario computes its
     metrics): the vehicle is stopped and confirmed, the JSON still comes out, exit 130."""
@@ -991,6 +1148,8 @@ def test_an_interrupt_while_the_report_is_made_still_stops_and_reports(capsys, m
     assert payload["interrupted_at_s"] == pytest.approx(3.0) and payload["metrics"] == {}
 
 
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
 def test_a_failing_tlog_never_stops_the_link_or_the_safe_stop(rig):
     """A full disk (/dev/full) under the session's .tlog: frames are counted as not
     logged, and everything is still sent and received — the safe stop included."""

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from pydrake.geometry import Meshcat
+from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.framework import DiagramBuilder
 
 from modelfirst.systems.plants import CartPole, Pendulum, PlanarArm
@@ -18,7 +18,7 @@ from modelfirst.systems.visualizers import (
 
 @pytest.fixture(scope="module")
 def meshcat():
-    return Meshcat()
+    return Meshcat(MeshcatParams(port=0))  # a port from the OS, not the first free from 7000
 
 
 def test_pendulum_rod_ends_at_the_bob(meshcat):

@@ -71,7 +71,8 @@ def test_trapezoid_profile_metrics(capsys):
 
 def test_ackermann_min_radius_is_l_over_tan_phi_max(capsys):
     m = run_json(capsys, "ackermann-min-radius")["metrics"]
-    assert m["min_turning_radius_formula_m"] == pytest.approx(0.3 / np.tan(np.pi / 6))
+    # The radius of the simulated full-lock circle against the closed form L / tan φ_max
+    # (the scenario's `*_formula_m` restates that formula from its parameters).
     assert m["min_turning_radius_m"] == pytest.approx(0.3 / np.tan(np.pi / 6), rel=1e-6)
 
 
@@ -153,7 +154,9 @@ def test_registry_api_matches_cli():
     scenario = get_scenario("motor-step")
     params, result = scenario.run({"a": 10.0})
     assert params["a"] == 10.0
-    assert result.metrics["time_constant_expected_s"] == pytest.approx(0.1)
+    # The time constant measured on the simulated step, against the closed form 1/a (not
+    # the scenario's `time_constant_expected_s`, which is 1/a computed from the parameter).
+    assert result.metrics["time_constant_s"] == pytest.approx(1 / 10.0, rel=1e-3)
 
 
 def test_console_script_is_installed():

@@ -2,7 +2,10 @@
 on loopback UDP, the board stepped with explicit times (``Board.step(now=...)``), so a
 minute of flight takes no minute and no assertion reads the wall clock. Loopback
 ``sendto`` queues the datagram before it returns; the ``select`` calls only wait for
-what the board's writer thread sends."""
+what the board's writer thread sends, each for at most ``HANG_GUARD`` (a wait that only
+a bug exhausts; on a busy machine the writer thread may lag, never by seconds). Ports
+come from the OS; not paced in real time, so not marked ``realtime``, but sockets and
+threads: the module's timeout turns a hang into a failure."""
 
 import select
 import time
@@ -39,6 +42,8 @@ ARM, SET_MODE, TAKEOFF = (
     M.MAV_CMD_DO_SET_MODE,
     M.MAV_CMD_NAV_TAKEOFF,
 )
+pytestmark = pytest.mark.timeout(120)
+HANG_GUARD = 10.0  # [s] the longest wait for a datagram from the board's writer thread
 GUIDED_STOP = "target not received last 3secs, stopping"
 GCS_LOST = "GCS failsafe: no heartbeat from the GCS"
 
@@ -76,7 +81,8 @@ class Rig:
 
     def send(self, name, *fields):
         getattr(self.gcs.mav, f"{name}_send")(*fields)
-        select.select([self.board.link.connection.port], [], [], 1.0)
+        readable = select.select([self.board.link.connection.port], [], [], HANG_GUARD)[0]
+        assert readable, f"{name} did not reach the board's socket"
 
     def send_heartbeat(self):
         self.send("heartbeat", M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -112,9 +118,10 @@ class Rig:
             self.send(*setpoint)
             self.step()
 
-    def wait_for(self, kind, since=0, timeout=2.0, **fields):
+    def wait_for(self, kind, since=0, timeout=HANG_GUARD, **fields):
         """The first ``kind`` message at index ``since`` or later with these field values
-        (None if none comes within ``timeout`` [s] of I/O waiting)."""
+        (None if none comes within ``timeout`` [s] of I/O waiting: only ever awaited for
+        a message that must come, so the timeout is a hang guard, not a verdict)."""
         deadline = time.monotonic() + timeout
         while True:
             for message in self.received[since:]:

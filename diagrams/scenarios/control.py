@@ -56,7 +56,6 @@ def _motor_loop_spec(p, config):
         controller_input="measurement",
         reference_input="reference",
         reference=[0.0],
-        x_controller=np.zeros(1 if config.ki else 0),
     )
 
 
@@ -244,7 +243,6 @@ def _pid_tuning_loop(p):
         reference_input="reference",
         reference=[0.0],
         # Integral (ki ≠ 0), then filtered derivative, previous sample, started (kd ≠ 0).
-        x_controller=[0.0] * (best.ki != 0) + [0.0, 0.0, 1.0] * (best.kd != 0),
     )
 
 

@@ -125,7 +125,11 @@ def rover_square(p, session):
     follower = WaypointFollower(corners, v_max=p.v_max, period=TICK, min_turn_radius=radius)
     builder = DiagramBuilder()
     block = builder.AddSystem(follower)
-    plant = (lambda: MakeYawRateCar(car)) if radius else (lambda: Plant(Unicycle()))
+    plant = (
+        (lambda: MakeYawRateCar(car))
+        if radius
+        else (lambda: Plant(Unicycle(), count_input_faults=True))
+    )
     vehicle = _Vehicle(builder, session, plant, RoverBridge)
     # A car passes a 90° corner at R (√2 − 1) (WaypointFollower): that is reaching it.
     tolerance = 0.1 + (radius * (np.sqrt(2.0) - 1.0) if radius else 0.0)
@@ -195,7 +199,7 @@ def _motor_step(p, session, level, controller=None):
     vehicle = _Vehicle(
         builder,
         session,
-        lambda: Plant(DcMotor()),
+        lambda: Plant(DcMotor(), count_input_faults=True),
         lambda link, **kw: MotorBridge(link, setpoint_rate=100.0, **kw),
     )
     vehicle_input = vehicle.system.GetInputPort("control")

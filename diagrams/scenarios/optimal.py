@@ -12,7 +12,13 @@ from modelfirst.diagrams.worlds import grid20_map, grid20_trajectory
 from modelfirst.systems.controllers import StateFeedback
 from modelfirst.systems.controllers.bang_bang import BangBang
 from modelfirst.systems.controllers.ltv_mpc import UnicycleTrackingMpc
-from modelfirst.systems.controllers.mpc import LinearMpc, MpcConfig, MpcQp, MpcStatus
+from modelfirst.systems.controllers.mpc import (
+    LinearMpc,
+    MpcConfig,
+    MpcQp,
+    MpcStatus,
+    project_input,
+)
 from modelfirst.systems.controllers.swing_up import EnergySwingUp, SwingUpMode
 from modelfirst.systems.plants import CartPole, DoubleIntegrator, Pendulum, Plant, Unicycle
 from modelfirst.systems.simulation import feedback, simulate_plant
@@ -148,10 +154,10 @@ def _mpc_run(model, p, session, x0, painter):
         horizon=p.horizon,
         Q=np.diag(p.q),
         R=[[p.r]],
-        u_min=-p.u_max,
-        u_max=p.u_max,
-        x_min=-bounds if p.x_max < np.inf else None,
-        x_max=bounds if p.x_max < np.inf else None,
+        u_min=eq.u - p.u_max,  # absolute limits, about the operating point's input
+        u_max=eq.u + p.u_max,
+        x_min=eq.x - bounds if p.x_max < np.inf else None,
+        x_max=eq.x + bounds if p.x_max < np.inf else None,
         solver=p.solver,
     )
     controller = LinearMpc(Ad, Bd, config, period=p.period, x_op=eq.x, u_op=eq.u)
@@ -171,7 +177,7 @@ def _mpc_run(model, p, session, x0, painter):
     u = logs["control"][1][:, 0]
     theta = x[:, 1] if isinstance(model, CartPole) else x[:, 0]
     metrics = {
-        "max_abs_u": float(np.abs(u).max()),
+        "max_abs_u": float(np.abs(u - eq.u[0]).max()),
         "max_abs_x": float(np.abs(x[:, 0] - eq.x[0]).max()),
         "final_angle_error_rad": float(abs(np.angle(np.exp(1j * (theta[-1] - np.pi))))),
         "solve_time_median_ms": float(np.median(seconds) * 1e3),
@@ -179,6 +185,7 @@ def _mpc_run(model, p, session, x0, painter):
         "steps_solved": int(np.count_nonzero(status == MpcStatus.SOLVED)),
         "steps_inaccurate": int(np.count_nonzero(status == MpcStatus.INACCURATE)),
         "steps_fallback": int(np.count_nonzero(status >= MpcStatus.FALLBACK)),
+        "max_u_error_vs_exact": _closed_loop_error(controller, logs),
     }
     fig, (ax_x, ax_u) = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
     ax_x.plot(t, x[:, 0] - eq.x[0], label="x − x* (first state)")
@@ -194,6 +201,21 @@ def _mpc_run(model, p, session, x0, painter):
         ax.legend()
     ax_u.set(xlabel="t [s]")
     return ScenarioResult(metrics, {"Constrained MPC on the nonlinear plant": fig})
+
+
+def _closed_loop_error(controller: LinearMpc, logs) -> float:
+    """max |u − u_exact| over the run: each applied input against Clarabel's solve of the
+    same QP (the sampled state, the input held before it)."""
+    t, x = logs["state"]
+    _, u = logs["control"]
+    qp, errors = controller.qp, []
+    for k in range(1, min(len(x), len(u))):
+        if t[k] <= t[k - 1]:  # the final sample, logged twice
+            continue
+        exact = qp.solve_exact(x[k - 1], u_prev=u[k - 1]).inputs[0]
+        exact = project_input(exact, qp.u_min, qp.u_max, qp.du_max, u[k - 1])
+        errors.append(np.abs(exact - u[k]).max())
+    return float(max(errors))
 
 
 @register("cartpole-mpc")
@@ -217,35 +239,35 @@ def mpc_solvers(p, session):
     eq = model.upright()
     linear = linearize(Plant(model), eq.x, eq.u)
     Ad, Bd = discretize(linear.A(), linear.B(), p.period)
-    problems = {
-        solver: MpcQp(
-            Ad,
-            Bd,
-            MpcConfig(
-                horizon=p.horizon,
-                Q=np.diag(p.q),
-                R=[[p.r]],
-                u_min=-p.u_max,
-                u_max=p.u_max,
-                solver=solver,
-            ),
+
+    def problem(solver, form=None):
+        config = MpcConfig(
+            horizon=p.horizon,
+            Q=np.diag(p.q),
+            R=[[p.r]],
+            u_min=eq.u - p.u_max,
+            u_max=eq.u + p.u_max,
+            solver=solver,
+            form=form,
         )
-        for solver in ("fista", "admm", "osqp")
-    }
-    exact_qp = problems["fista"]  # same condensed QP, solved by Clarabel
+        return MpcQp(Ad, Bd, config, x_op=eq.x, u_op=eq.u)
+
+    problems = {solver: problem(solver) for solver in ("fista", "admm", "osqp", "daqp")}
+    exact_qp = problems["daqp"]  # the same optimum, solved by Clarabel (then polished)
     metrics, times, errors = {}, {}, {}
     for k, (solver, mpc) in enumerate(problems.items()):
-        x, warm = np.array([p.theta0, 0.0]), None
+        x, warm, u_prev = eq.x + np.array([p.theta0, 0.0]), None, None
         times[solver], errors[solver], iterations = [], [], []
         for _ in range(p.steps):
-            z, _, iters, seconds = mpc.solve(x, warm=warm)
-            exact = exact_qp.inputs(exact_qp.solve_exact(x))[0]
-            u = mpc.inputs(z[0])[0] if z is not None else -float(mpc.K @ x)
-            times[solver].append(seconds * 1e3)
-            errors[solver].append(abs(u - exact))
-            iterations.append(iters)
-            warm = mpc.shift(z) if z is not None else None
-            x = Ad @ x + Bd[:, 0] * np.clip(u, -p.u_max, p.u_max)  # linear model of the loop
+            solution = mpc.solve(x, warm=warm)
+            exact = exact_qp.solve_exact(x).inputs[0]
+            u = solution.inputs[0] if solution.inputs is not None else eq.u - mpc.K @ (x - eq.x)
+            u = project_input(u, mpc.u_min, mpc.u_max, mpc.du_max, u_prev)
+            times[solver].append(solution.seconds * 1e3)
+            errors[solver].append(float(np.abs(u - exact).max()))
+            iterations.append(solution.iterations)
+            warm, u_prev = solution.warm, u
+            x = eq.x + Ad @ (x - eq.x) + Bd @ (u - eq.u)  # linear model of the loop
         metrics[f"{solver}_max_u_error"] = float(max(errors[solver]))
         metrics[f"{solver}_median_ms"] = float(np.median(times[solver]))
         metrics[f"{solver}_max_ms"] = float(np.max(times[solver]))

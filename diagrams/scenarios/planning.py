@@ -157,6 +157,7 @@ def arm_rrt(p, session):
         [p.goal_q1, p.goal_q2],
         planner=p.planner,
         max_time=p.max_time,
+        max_checks=p.max_checks or None,
         seed=p.seed,
     )
     metrics = {
@@ -272,6 +273,7 @@ def _car_curve(p, session, reverse):
         goal,
         planner="rrtstar" if reverse else "rrt",
         max_time=p.max_time,
+        max_checks=p.max_checks or None,
         seed=p.seed,
     )
     metrics = {
@@ -337,6 +339,7 @@ def car_kinodynamic(p, session):
         control_high=high,
         goal_tolerance=p.goal_tolerance,
         max_time=p.max_time,
+        max_propagations=p.max_propagations or None,
         seed=p.seed,
     )
     if not result.success:

@@ -13,20 +13,19 @@ the horizon,
 
 with :math:`u = u_r + \delta u`. The QP (sparse: inputs and errors as
 variables, dynamics as equalities) keeps |v| ≤ v_max, |ω| ≤ ω_max and the
-accelerations |Δv| ≤ a_max·T, |Δω| ≤ α_max·T; its matrix pattern is fixed, so
-one OSQP workspace is updated in place every step (q, bounds and the
-dynamics' values).
+accelerations |Δv| ≤ a_max·T, |Δω| ≤ α_max·T; its shape is fixed, so one daqp
+workspace (dual active set, started cold: exact) takes the step's dynamics and
+bounds. Each solve is a function of the step's data only: two simulations are
+bitwise identical.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
-from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems.controllers.mpc import MpcStatus
+from modelfirst.systems.controllers.mpc import DaqpWorkspace, MpcConfig, MpcStatus, project_input
 from modelfirst.systems.validation import as_matrix, check_positive
 
 
@@ -46,8 +45,8 @@ class UnicycleTrackingMpc(LeafSystem):
     over time [s]), ``period`` T [s], ``horizon`` N, weights Q (3×3) on the
     error and R (2×2) on δu, limits ``v_max`` [m/s], ``omega_max`` [rad/s],
     ``a_max`` [m/s²], ``alpha_max`` [rad/s²]. On a failed solve or a
-    non-finite pose the feed-forward command (clipped) is applied and
-    ``status`` says ``FALLBACK``.
+    non-finite pose the feed-forward command, moved inside the speed and
+    acceleration limits, is applied and ``status`` says ``FALLBACK``.
     """
 
     def __init__(
@@ -82,11 +81,20 @@ class UnicycleTrackingMpc(LeafSystem):
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._u = self.DeclareDiscreteState(BasicVector(np.zeros(2)))
         self._status = self.DeclareDiscreteState(BasicVector([float(MpcStatus.SOLVED)]))
-        self._warm = self.DeclareAbstractState(AbstractValue.Make(None))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.T, 0.0, self._update)
         self.DeclareStateOutputPort("command", self._u)
         self.DeclareStateOutputPort("status", self._status)
-        self._solver = None
+        structure = sp.csc_matrix(
+            (
+                self._values(np.zeros((horizon + 1, 3)), np.ones((horizon + 1, 2))),
+                self._A_csc.indices,
+                self._A_csc.indptr,
+            ),
+            shape=self._shape,
+        ).toarray()
+        equality = np.zeros(self._shape[0], bool)
+        equality[4 * horizon :] = True
+        self._workspace = DaqpWorkspace(self._P.toarray(), structure, equality, MpcConfig())
 
     # --- QP structure -----------------------------------------------------------------
 
@@ -160,21 +168,21 @@ class UnicycleTrackingMpc(LeafSystem):
         pose = self._pose.Eval(context)
         poses, u_ref = self.preview(context.get_time())
         u_prev = context.get_discrete_state(self._u).CopyToVector()
-        command, status = np.clip(u_ref[0], -self.u_max, self.u_max), MpcStatus.FALLBACK
+        command = project_input(u_ref[0], -self.u_max, self.u_max, self.du_max, u_prev)
+        status = MpcStatus.FALLBACK
         if np.all(np.isfinite(pose)):
             error = pose - poses[0]
             error[2] = np.angle(np.exp(1j * error[2]))
-            solution = self._solve(
-                error, poses, u_ref, u_prev, context.get_abstract_state(self._warm).get_value()
-            )
+            solution = self._solve(error, poses, u_ref, u_prev)
             if solution is not None:
-                command = np.clip(u_ref[0] + solution[:2], -self.u_max, self.u_max)
+                command = project_input(
+                    u_ref[0] + solution[:2], -self.u_max, self.u_max, self.du_max, u_prev
+                )
                 status = MpcStatus.SOLVED
-                state.get_mutable_abstract_state(self._warm).set_value(solution)
         state.get_mutable_discrete_state(self._u).SetFromVector(command)
         state.get_mutable_discrete_state(self._status).SetFromVector([float(status)])
 
-    def _solve(self, e0, poses, u_ref, u_prev, warm):
+    def _solve(self, e0, poses, u_ref, u_prev):
         N, T = self.N, self.T
         u_r = u_ref[:N]
         lo_box = (-self.u_max - u_r).ravel()
@@ -192,32 +200,8 @@ class UnicycleTrackingMpc(LeafSystem):
         lo = np.concatenate([lo_box, lo_rate, dyn])
         hi = np.concatenate([hi_box, hi_rate, dyn])
         values = self._values(poses, u_r)
-        q = np.zeros(self._shape[1])
-        if self._solver is None:
-            A = sp.csc_matrix((values, self._A_csc.indices, self._A_csc.indptr), shape=self._shape)
-            self._solver = osqp.OSQP()
-            self._solver.setup(
-                self._P,
-                q,
-                A,
-                lo,
-                hi,
-                verbose=False,
-                polishing=False,
-                eps_abs=1e-6,
-                eps_rel=1e-6,
-                max_iter=4000,
-                time_limit=0.01,
-                warm_starting=True,
-            )
-        else:
-            self._solver.update(l=lo, u=hi, Ax=values)
-        if warm is not None:
-            shifted = np.concatenate(
-                [warm[2 : 2 * N], warm[2 * N - 2 : 2 * N], warm[2 * N + 3 :], warm[-3:]]
-            )
-            self._solver.warm_start(x=shifted)
-        result = self._solver.solve(raise_error=False)
-        if result.info.status_val not in (1, 2) or not np.all(np.isfinite(result.x)):
-            return None
-        return result.x
+        A = sp.csc_matrix(
+            (values, self._A_csc.indices, self._A_csc.indptr), shape=self._shape
+        ).toarray()
+        z, _, status, _ = self._workspace.solve(np.zeros(self._shape[1]), lo, hi, A=A)
+        return z if status == "solved" else None

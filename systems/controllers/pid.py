@@ -143,6 +143,36 @@ def _num_states(layout) -> int:
     return max((part.stop for part in layout.values()), default=0)
 
 
+def _operating_state(system, inputs, control, derivative_part):
+    """The state a PID holds while running steadily at the operating point.
+
+    ``inputs`` maps port names to values (``reference``, ``measurement``; a
+    missing one reads 0); ``control`` [control units] is the output it holds
+    there (None: the integral is 0). The derivative part is
+    ``derivative_part(signal)`` for the derivative input ``signal``.
+    """
+    config, layout = system.config, system._layout
+    r = float(np.asarray(inputs.get("reference", 0.0), float).reshape(-1)[0])
+    y = float(np.asarray(inputs.get("measurement", 0.0), float).reshape(-1)[0])
+    if not (np.isfinite(r) and np.isfinite(y)):
+        raise ValueError(
+            f"the operating point must be finite; found reference {r}, measurement {y}"
+        )
+    error = r - y
+    x = np.zeros(_num_states(layout))
+    if "integral" in layout:
+        integral = 0.0
+        if control is not None:
+            u = float(np.asarray(control, float).reshape(-1)[0])
+            integral = (u - config.kp * error) / config.ki
+        limit = config.integral_limit
+        x[layout["integral"]] = float(np.clip(integral, -limit, limit))
+    if "derivative" in layout:
+        signal = -y if config.derivative_on == "measurement" else error
+        x[layout["derivative"]] = derivative_part(signal)
+    return x
+
+
 @TemplateSystem.define("Pid_", T_list=(float, AutoDiffXd))
 def Pid_(T):
     class Impl(LeafSystem_[T]):
@@ -178,6 +208,15 @@ def Pid_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.config, converter=converter)
+
+        def operating_state(self, inputs, control=None) -> np.ndarray:
+            """The running state at an operating point (for linearisation).
+
+            ``inputs``: {"reference": r, "measurement": y}; ``control``: the
+            output u held there. The integral is the one giving u (0 without
+            ``control``), the derivative filter has settled on its input.
+            """
+            return _operating_state(self, inputs, control, lambda signal: [signal])
 
         def _terms(self, context):
             r, y, valid = _read(self, context)
@@ -264,6 +303,18 @@ def DiscretePid_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.config, other.period, converter=converter)
+
+        def operating_state(self, inputs, control=None) -> np.ndarray:
+            """The running state at an operating point (for linearisation).
+
+            ``inputs``: {"reference": r, "measurement": y}; ``control``: the
+            output u held there. The integral gives u (0 without ``control``);
+            the derivative part is settled and *started* ``(D, d_prev, started)
+            = (0, d, 1)``: the default context's "not started" state zeroes the
+            derivative of the first sample, which would drop it from the
+            linearisation.
+            """
+            return _operating_state(self, inputs, control, lambda signal: [0.0, signal, 1.0])
 
         def _step(self, context):
             """The next state and the output for the current sample."""

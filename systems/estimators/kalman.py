@@ -7,7 +7,11 @@ normalised squared value (NIS) for monitoring: for a consistent filter,
 (mean = measurement dimension). Steady-state filters come from Drake:
 ``SteadyStateKalmanFilter`` (continuous, a ``LuenbergerObserver``) and
 ``DiscreteTimeSteadyStateKalmanFilter`` (the gain, for
-:class:`~modelfirst.systems.estimators.luenberger.DiscreteObserver`).
+:class:`~modelfirst.systems.estimators.luenberger.DiscreteObserver`). Drake's
+discrete Riccati solver aborts the process (``SystemExit``) when W is only
+semidefinite up to rounding (W = G Gᵀ); the same predictor gain comes, by
+duality, from ``modelfirst.analysis.design.dlqr``:
+``L = dlqr(A.T, C.T, W, V)[0].T``.
 """
 
 from __future__ import annotations
@@ -23,11 +27,21 @@ from modelfirst.systems.plants.base import PlantModel
 from modelfirst.systems.validation import as_matrix, check_positive, check_vector, state_space
 
 
-def _covariance(name, value, n):
+def _covariance(name, value, n, *, definite=False):
     M = as_matrix(name, value, (n, n))
-    if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() < 0:
+    if not np.allclose(M, M.T):
         raise ValueError(f"{name} must be symmetric positive semidefinite")
-    return M
+    smallest = np.linalg.eigvalsh(0.5 * (M + M.T)).min()
+    if smallest < 0:
+        raise ValueError(
+            f"{name} must be symmetric positive semidefinite; found eigenvalue {smallest:.3g}"
+        )
+    if definite and smallest <= 1e-14 * max(1.0, np.abs(M).max()):
+        raise ValueError(
+            f"{name} must be symmetric positive definite (the innovation covariance "
+            f"H P Hᵀ + {name} is inverted at every sample); found eigenvalue {smallest:.3g}"
+        )
+    return 0.5 * (M + M.T)
 
 
 class DiscreteKalmanFilter(LeafSystem):
@@ -62,7 +76,9 @@ class DiscreteKalmanFilter(LeafSystem):
     ``measure(x) -> (y, H)`` give the model and its Jacobians. Outputs: x̂
     [state units], P (flattened n²), the innovation ν and the NIS
     :math:`\nu^\top S^{-1}\nu`. A non-finite measurement skips the
-    correction (prediction only) and reports NIS = NaN.
+    correction (prediction only) and reports NIS = NaN. W and P0 must be
+    symmetric positive semidefinite, V positive definite (so that S is
+    invertible at every sample, whatever P has become).
     """
 
     def __init__(
@@ -75,7 +91,7 @@ class DiscreteKalmanFilter(LeafSystem):
         self._P0 = _covariance("P0", P0, n)
         y0, _ = measure(x0)
         p = len(y0)
-        self._V = _covariance("V", V, p)
+        self._V = _covariance("V", V, p, definite=True)
         self._transition, self._measure = transition, measure
         self._n, self._p = n, p
         self._u = self.DeclareVectorInputPort("control", num_inputs)

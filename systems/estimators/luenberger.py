@@ -26,7 +26,9 @@ class DiscreteObserver(LeafSystem):
 
     The estimation error obeys :math:`e_{k+1} = (A - LC)e_k`: choose L with
     ``modelfirst.analysis.design.observer_gain`` (Luenberger) or from a steady-state
-    Kalman design (``DiscreteTimeSteadyStateKalmanFilter``). ``period`` [s]
+    Kalman design by duality, ``dlqr(A.T, C.T, W, V)[0].T`` (scipy's Riccati solver:
+    a semidefinite W is fine, where Drake's ``DiscreteTimeSteadyStateKalmanFilter``
+    aborts the process). ``period`` [s]
     is the sample time. A non-finite measurement skips the correction
     (open-loop prediction) for that sample.
     """

@@ -101,11 +101,11 @@ def MakeYawRateCar(car: Ackermann | None = None, robot=None) -> Diagram:
     """A car-steered rover with the ``Unicycle``'s ports — ``command`` (v [m/s],
     ω [rad/s]) in, ``state`` and ``pose`` (x, y, θ) out — as an autopilot drives one from
     velocity and yaw-rate setpoints: :class:`YawRateLimit` in front of
-    ``Plant(robot)`` (default ``Unicycle()``); ``car`` default ``Ackermann()`` (L = 0.3 m,
-    φ_max = 30°, R_min ≈ 0.52 m)."""
+    ``Plant(robot, count_input_faults=True)`` (default ``Unicycle()``); ``car`` default
+    ``Ackermann()`` (L = 0.3 m, φ_max = 30°, R_min ≈ 0.52 m)."""
     builder = DiagramBuilder()
     limit = builder.AddNamedSystem("yaw_rate_limit", YawRateLimit(car or Ackermann()))
-    plant = builder.AddNamedSystem("rover", Plant(robot or Unicycle()))
+    plant = builder.AddNamedSystem("rover", Plant(robot or Unicycle(), count_input_faults=True))
     builder.Connect(limit.get_output_port(), plant.GetInputPort("command"))
     builder.ExportInput(limit.get_input_port(), "command")
     for name in ("state", "pose"):

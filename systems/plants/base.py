@@ -105,7 +105,7 @@ class PlantModel:
 @TemplateSystem.define("Plant_")
 def Plant_(T):
     class Impl(LeafSystem_[T]):
-        """Drake system for any :class:`PlantModel`.
+        r"""Drake system for any :class:`PlantModel`.
 
         .. pydrake_system::
 
@@ -115,26 +115,64 @@ def Plant_(T):
             output_ports:
             - state
             - <model-specific outputs such as pose or wheel_speeds>
+            - input_faults (only with count_input_faults=True)
 
         Non-finite input values (NaN, inf) are replaced by the model's
         :meth:`~PlantModel.safe_input` (motors off), so a faulty upstream block
         cannot poison the integrator.
+
+        With ``count_input_faults=True`` the substitution is not silent: the
+        ``input_faults`` output (size 1, a count, a non-negative integer held in a
+        float) says how often it happened, in a discrete-state group of its own (the
+        plant's own state and trajectory are unchanged, bit for bit):
+
+        - discrete plant (``model.period`` set): the number of periodic updates whose
+          input (the value the update read) had a non-finite entry. The count moves
+          with the state: after the update at :math:`t_k` it covers updates
+          :math:`0..k`.
+        - continuous plant: the number of simulator steps (positive-length advances of
+          Drake's ``Simulator``) whose input was non-finite at the step's end time, as
+          the integrator saw it there, before the events due at that time — for an
+          input held between samples (a discrete controller, a zero-order hold) that is
+          the value applied throughout the step. A per-step unrestricted update checks
+          the step just ended at the start of the next one; the port adds the last
+          step's check while that event is pending, so at the end of a simulation
+          every step is counted (the port therefore reads the input: do not feed it
+          back into the plant's input). A step shorter than a controller sample counts
+          once per step, so the count depends on the integrator's steps; the time spent
+          under a faulty input is not measured.
+
+        Only float inputs are checked: the ``AutoDiffXd`` and ``Expression``
+        instantiations (``ToAutoDiffXd``, ``ToSymbolic``) keep the port and never
+        count. The counter is state: Drake's ``Linearize`` (and the LQR / Kalman
+        builders that call it) accepts only a purely continuous or a single-group
+        discrete state, and *aborts the process* on a counting plant — linearise
+        ``Plant(model)`` (the default, ``count_input_faults=False``), which has neither
+        the port nor the counter. The plant's own state of a counting discrete plant is
+        discrete-state group 0.
         """
 
-        def _construct(self, model, converter=None):
+        def _construct(self, model, converter=None, *, count_input_faults=False):
             LeafSystem_[T].__init__(self, converter)
             if not isinstance(model, PlantModel):
                 raise TypeError(f"Plant expects a PlantModel; found {type(model).__name__}")
+            if not isinstance(count_input_faults, bool):
+                raise TypeError(
+                    f"count_input_faults must be a bool; found {type(count_input_faults).__name__}"
+                )
             self.model = model
+            self.counts_input_faults = count_input_faults
             self._input = self.DeclareVectorInputPort(model.input_port_name, model.num_inputs)
             x0 = BasicVector_[T](model.default_state())
             if model.period is None:
                 self.DeclareContinuousState(x0)
+                state_ticket = self.xc_ticket()
             else:
-                self.DeclareDiscreteState(x0)
+                self._x = self.DeclareDiscreteState(x0)
                 self.DeclarePeriodicDiscreteUpdateEvent(model.period, 0.0, self._update)
+                state_ticket = self.discrete_state_ticket(self._x)
             for spec in model.outputs():
-                tickets = {self.all_state_ticket()}
+                tickets = {state_ticket}
                 if spec.feedthrough:
                     tickets.add(self.all_input_ports_ticket())
                 self.DeclareVectorOutputPort(
@@ -143,20 +181,51 @@ def Plant_(T):
                     self._make_output(spec),
                     prerequisites_of_calc=tickets,
                 )
+            if count_input_faults:
+                self._declare_fault_counter()
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.model, converter=converter)
+            Impl._construct(
+                self,
+                other.model,
+                converter=converter,
+                count_input_faults=other.counts_input_faults,
+            )
+
+        def _declare_fault_counter(self):
+            # Discrete plant: [count], advanced by the plant's own periodic update.
+            # Continuous plant: [count, t_checked], t_checked the time of the last
+            # check (NaN before the first Simulator initialisation: no step yet).
+            if self.model.period is not None:
+                self._faults = self.DeclareDiscreteState(1)
+                tickets = {self.discrete_state_ticket(self._faults)}
+            else:
+                self._faults = self.DeclareDiscreteState(BasicVector_[T]([0.0, np.nan]))
+                self.DeclareInitializationUnrestrictedUpdateEvent(self._check_step)
+                self.DeclarePerStepUnrestrictedUpdateEvent(self._check_step)
+                tickets = {
+                    self.discrete_state_ticket(self._faults),
+                    self.time_ticket(),
+                    self.all_input_ports_ticket(),
+                }
+            self.DeclareVectorOutputPort(
+                "input_faults", 1, self._calc_input_faults, prerequisites_of_calc=tickets
+            )
 
         def _state(self, context):
             if self.model.period is None:
                 return context.get_continuous_state_vector().CopyToVector()
-            return context.get_discrete_state_vector().CopyToVector()
+            return context.get_discrete_state(self._x).CopyToVector()
 
-        def _u(self, context):
+        def _u_and_fault(self, context):
+            """The input the dynamics use and whether it replaced a non-finite one."""
             u = self._input.Eval(context)
             if is_float_array(u) and not np.all(np.isfinite(u)):
-                return self.model.safe_input()
-            return u
+                return self.model.safe_input(), True
+            return u, False
+
+        def _u(self, context):
+            return self._u_and_fault(context)[0]
 
         def _make_output(self, spec):
             def calc(context, output):
@@ -165,8 +234,8 @@ def Plant_(T):
 
             return calc
 
-        def _dynamics(self, context):
-            x, u = self._state(context), self._u(context)
+        def _dynamics(self, context, u):
+            x = self._state(context)
             if is_float_array(x):
                 return self.model.dynamics(x, u)
             # numpy reads the FPU flags after object-dtype loops; Drake's scalar
@@ -175,10 +244,37 @@ def Plant_(T):
                 return self.model.dynamics(x, u)
 
         def DoCalcTimeDerivatives(self, context, derivatives):
-            derivatives.get_mutable_vector().SetFromVector(self._dynamics(context))
+            xdot = self._dynamics(context, self._u(context))
+            derivatives.get_mutable_vector().SetFromVector(xdot)
 
         def _update(self, context, discrete_state):
-            discrete_state.get_mutable_vector().SetFromVector(self._dynamics(context))
+            u, fault = self._u_and_fault(context)
+            discrete_state.get_mutable_vector(self._x).SetFromVector(self._dynamics(context, u))
+            if fault and self.counts_input_faults:
+                counter = discrete_state.get_mutable_vector(self._faults)
+                counter.SetAtIndex(0, counter.GetAtIndex(0) + 1.0)
+
+        def _pending_fault(self, context) -> bool:
+            """Continuous plant: a step ended after the last check, with a faulty input."""
+            t_checked = context.get_discrete_state(self._faults).GetAtIndex(1)
+            if not isinstance(t_checked, float) or np.isnan(t_checked):
+                return False  # a non-float scalar type, or no step since initialisation
+            return context.get_time() > t_checked and self._u_and_fault(context)[1]
+
+        def _check_step(self, context, state):
+            t_checked = context.get_discrete_state(self._faults).GetAtIndex(1)
+            if not isinstance(t_checked, float):
+                return  # AutoDiffXd / Expression: never counted
+            counter = state.get_mutable_discrete_state(self._faults)
+            if self._pending_fault(context):
+                counter.SetAtIndex(0, counter.GetAtIndex(0) + 1.0)
+            counter.SetAtIndex(1, context.get_time())
+
+        def _calc_input_faults(self, context, output):
+            count = context.get_discrete_state(self._faults).GetAtIndex(0)
+            if self.model.period is None and self._pending_fault(context):
+                count = count + 1.0
+            output.SetAtIndex(0, count)
 
     return Impl
 

@@ -214,7 +214,9 @@ def MakeSimulatedCopter(model: MulticopterVelocity | None = None, *, land_speed=
     """A Diagram with the ``CopterBridge``'s ports (``command``, ``land`` in; ``state``
     out): :class:`LandMode` in front of ``Plant(MulticopterVelocity)``."""
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("copter", Plant(model or MulticopterVelocity()))
+    plant = builder.AddNamedSystem(
+        "copter", Plant(model or MulticopterVelocity(), count_input_faults=True)
+    )
     land = builder.AddNamedSystem("land_mode", LandMode(speed=land_speed))
     builder.Connect(land.get_output_port(), plant.get_input_port())
     builder.Connect(plant.GetOutputPort("state"), land.GetInputPort("state"))
