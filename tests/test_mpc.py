@@ -216,7 +216,7 @@ def test_the_default_solver_is_exact_on_random_constrained_problems(rng):
         for _ in range(8):
             solution = mpc.solve(x, r=r, u_prev=u_prev, warm=warm)
             assert solution.status == "solved", solution.status
-            assert solution.iterations < config.max_iter
+            assert solution.iterations < 4 * mpc.Aqp.shape[0]  # daqp's default cap
             exact = mpc.solve_exact(x, r=r, u_prev=u_prev).inputs
             worst = max(worst, np.abs(solution.inputs - exact).max())
             u_prev, warm = solution.inputs[0], solution.warm
@@ -305,10 +305,44 @@ def test_a_stalled_solve_is_inaccurate_and_applies_a_projected_input():
     assert applied[0][0] == pytest.approx(project_input(lqr, qp.u_min, qp.u_max, qp.du_max, EQ.u))
 
 
-def test_infeasible_hard_constraints_are_reported():
-    mpc = _cart_pole(horizon=10, du_max=1.0)
+@pytest.mark.parametrize("solver", SOLVERS[:3])
+def test_infeasible_hard_constraints_are_reported(solver):
+    mpc = _cart_pole(horizon=10, du_max=1.0, solver=solver)
     # The previous input was 20 N: within a rate of 1 N per step, no input fits |u| ≤ 10.
     assert mpc.solve(EQ.x, u_prev=[20.0]).status == "infeasible"
+
+
+def test_only_the_box_and_rate_or_an_exact_certificate_say_infeasible():
+    # The independent check's case: ProxQP's own infeasibility flag fired on this feasible
+    # QP (box and rate limits containing u_prev, a soft bound, N = 25); daqp, OSQP and the
+    # exact solve agree on u0. ProxQP's flag is not a certificate: a failed solve.
+    A = np.array([[1.2, 0.1, 0], [0, 1.0, 0.1], [0, 0, 1.0]])
+    B = np.array([[0, 0.1], [0.1, 0], [0.05, 0.2]])
+    x_op, u_op = np.array([3.0, -2.0, 1.0]), np.array([9.81, -4.0])
+    u_min, u_max = np.array([0.0, -5.0]), np.array([12.0, -3.5])
+    x0 = x_op + np.random.default_rng(0).normal(0, 1, 3)
+    reference, u_prev = x_op + np.array([5.0, 0, 0]), np.clip(u_op, u_min, u_max)
+    band = np.array([0.5, 10.0, 10.0])  # soft: |x − x_op| ≤ band
+    inputs = {}
+    for solver in ("daqp", "proxsuite", "osqp"):
+        config = MpcConfig(
+            horizon=25,
+            Q=np.eye(3),
+            R=0.1 * np.eye(2),
+            u_min=u_min,
+            u_max=u_max,
+            du_max=[0.5, 0.2],
+            x_min=x_op - band,
+            x_max=x_op + band,
+            solver=solver,
+        )
+        qp = MpcQp(A, B, config, x_op=x_op, u_op=u_op)
+        solution = qp.solve(x0, reference, None, u_prev)
+        assert solution.status != "infeasible"
+        inputs[solver] = solution.inputs
+    exact = qp.solve_exact(x0, reference, None, u_prev).inputs
+    np.testing.assert_allclose(inputs["daqp"], exact, atol=1e-9)
+    np.testing.assert_allclose(inputs["osqp"][0], exact[0], atol=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -324,6 +358,10 @@ def test_infeasible_hard_constraints_are_reported():
         (dict(h=[1.0]), "general constraints need F or G and h"),
         (dict(F=np.ones((1, 4))), "general constraints need F or G and h"),
         (dict(solver="fista", form="sparse"), "the fista solver needs the condensed form"),
+        (dict(solver="fista", du_max=1.0), "the fista solver handles input boxes only"),
+        (dict(u_min=np.inf), r"u_min must not be \+inf"),
+        (dict(x_max=-np.inf), "x_max must not be -inf"),
+        (dict(F=np.ones((1, 4)), h=[np.nan]), "h must be a vector without NaN"),
     ],
 )
 def test_mpc_configuration_errors(kwargs, match):

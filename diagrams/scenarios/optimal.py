@@ -276,16 +276,16 @@ def mpc_solvers(p, session):
     metrics["steps_over_budget"] = int(
         sum(np.count_nonzero(np.array(t) > p.budget_ms) for t in times.values())
     )
-    fig, (ax_t, ax_e) = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
+    fig, (ax_t, ax_e) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
     for solver in problems:
         ax_t.semilogy(times[solver], label=solver)
-        ax_e.semilogy(np.maximum(errors[solver], 1e-12), label=solver)
+        ax_e.semilogy(np.maximum(errors[solver], 1e-16), label=solver)
     ax_t.axhline(p.budget_ms, color="r", ls=":", label="20 ms budget")
     ax_t.set(ylabel="solve time [ms]")
-    ax_e.set(xlabel="step", ylabel="|u − u_exact| [N·m]")
+    ax_e.set(xlabel="step", ylabel="|u − u_exact| [N·m] (floor 1e-16)")
     for ax in (ax_t, ax_e):
         ax.grid(True)
-        ax.legend()
+        ax.legend(ncol=5, fontsize="small", loc="lower center", bbox_to_anchor=(0.5, 1.0))
     return ScenarioResult(metrics, {"Solvers along the closed loop": fig})
 
 

@@ -70,6 +70,7 @@ DEFAULT_FORM = {
     "fista": "condensed",
 }
 _BIG = 1e20  # what "no bound" is for the solvers that take no infinities
+ITERATIVE_MAX_ITER = 4000  # default cap of proxsuite, osqp, admm and fista
 
 
 class MpcStatus(enum.IntEnum):
@@ -99,7 +100,9 @@ class MpcConfig:
     and general hard constraints ``F x_{k+1} + G u_k ≤ h`` for every step — all on the
     absolute state and input, whatever the operating point. ``form`` defaults to the
     solver's own (:data:`DEFAULT_FORM`). ``max_iter`` caps the iterations of every
-    solver; ``time_limit`` [s] (``None``: none) is for real-time sessions only, since
+    solver (``None``: 4000 for the iterative ones; for daqp, whose iterations add or
+    drop one constraint each, 4 per constraint row, so that only a cycling solve is
+    capped); ``time_limit`` [s] (``None``: none) is for real-time sessions only, since
     a result that depends on the clock is not reproducible. ``tolerance`` is the
     iterative solvers' stopping tolerance (daqp and the reference are exact).
     """
@@ -118,7 +121,7 @@ class MpcConfig:
     slack_weight: float = 1e4
     solver: str = "daqp"
     form: str | None = None
-    max_iter: int = 4000
+    max_iter: int | None = None
     time_limit: float | None = None
     tolerance: float = 1e-7
 
@@ -134,9 +137,10 @@ class MpcConfig:
         if self.time_limit is not None:
             check_positive("time_limit", self.time_limit)
         check_positive("tolerance", self.tolerance)
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int):
-            raise ValueError(f"max_iter must be a positive integer; found {self.max_iter!r}")
-        check_positive("max_iter", self.max_iter)
+        if self.max_iter is not None:
+            if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int):
+                raise ValueError(f"max_iter must be a positive integer; found {self.max_iter!r}")
+            check_positive("max_iter", self.max_iter)
         if (self.F is not None or self.G is not None) != (self.h is not None):
             raise ValueError("general constraints need F or G and h (F x + G u ≤ h)")
 
@@ -212,6 +216,12 @@ class MpcQp:
         self.x_max = _vector("x_max", config.x_max, n, np.inf)
         if np.any(self.u_min > self.u_max) or np.any(self.x_min > self.x_max):
             raise ValueError("lower bounds must not exceed upper bounds")
+        for name in ("u_min", "x_min"):
+            if np.any(getattr(self, name) == np.inf):
+                raise ValueError(f"{name} must not be +inf (no bound is -inf or None)")
+        for name in ("u_max", "x_max"):
+            if np.any(getattr(self, name) == -np.inf):
+                raise ValueError(f"{name} must not be -inf (no bound is +inf or None)")
         if np.any(self.du_max <= 0):
             raise ValueError(f"du_max must be > 0; found {self.du_max}")
         self.soft = np.flatnonzero(np.isfinite(self.x_min) | np.isfinite(self.x_max))
@@ -238,6 +248,8 @@ class MpcQp:
         self.num_general = 0
         if config.h is not None:
             h = np.atleast_1d(np.asarray(config.h, float))
+            if h.ndim != 1 or np.any(np.isnan(h)):
+                raise ValueError(f"h must be a vector without NaN; found {config.h!r}")
             F = np.zeros((h.size, n)) if config.F is None else as_matrix("F", config.F, (h.size, n))
             G = np.zeros((h.size, m)) if config.G is None else as_matrix("G", config.G, (h.size, m))
             Fbar, Gbar = scipy.linalg.block_diag(*([F] * N)), scipy.linalg.block_diag(*([G] * N))
@@ -261,6 +273,8 @@ class MpcQp:
         self._cx = self.Csel @ self.Xc
         self._layout()
         self._workspace = None
+        if config.solver == "fista" and (self.has_rate or ns or self.num_general):
+            raise ValueError("the fista solver handles input boxes only; use daqp or osqp")
 
     def _maps(self, A, B, P_dare):
         """Selectors of the chosen form: U = Uz z + Uc δx0, S = Sz z, X = Xz z + Xc δx0."""
@@ -403,7 +417,7 @@ class MpcQp:
         ``warm``; ``workspace`` defaults to one this QP keeps (a cache: the result does
         not depend on what it solved before)."""
         q, lo, hi = self.qp(x0, r, u_ref, u_prev)
-        if np.any(lo > hi + 1e-12):
+        if np.any(lo > hi + 1e-12) or self._first_step_impossible(u_prev):
             return MpcSolution("infeasible", None, None, 0, 0.0, None)
         if workspace is None:
             if self._workspace is None:
@@ -418,6 +432,14 @@ class MpcQp:
         return MpcSolution(
             status, self.inputs(z, x0), self.slacks(z), iterations, seconds, (self.shift(z), y)
         )
+
+    def _first_step_impossible(self, u_prev) -> bool:
+        """No u_0 meets both the box and the rate limit around ``u_prev``."""
+        if u_prev is None or not self.has_rate:
+            return False
+        u_prev = np.asarray(u_prev, float)
+        low = np.maximum(self.u_min, u_prev - self.du_max)
+        return bool(np.any(low > np.minimum(self.u_max, u_prev + self.du_max) + 1e-12))
 
     def solve_exact(self, x0, r=None, u_ref=None, u_prev=None, *, polish=True) -> MpcSolution:
         """The same QP solved by an interior-point method (Clarabel, tolerances 1e-10),
@@ -527,7 +549,7 @@ class DaqpWorkspace:
         self.model.setup(
             np.ascontiguousarray(P), np.zeros(self.nz), self.G, big, -big, self.sense0.copy()
         )
-        settings = {"iter_limit": config.max_iter}
+        settings = {"iter_limit": config.max_iter or 4 * A.shape[0]}
         if config.time_limit is not None:
             settings["time_limit"] = config.time_limit
         self.model.settings = settings
@@ -579,7 +601,7 @@ class _Proxsuite:
         self.solver = proxqp.sparse.QP(n, n_eq, n_in)
         s = self.solver.settings
         s.eps_abs, s.eps_rel, s.verbose = qp.config.tolerance, 0.0, False
-        s.max_iter = qp.config.max_iter
+        s.max_iter = qp.config.max_iter or ITERATIVE_MAX_ITER
         s.initial_guess = proxqp.InitialGuess.WARM_START
         self.solver.init(
             sp.csc_matrix(qp.P),
@@ -608,12 +630,13 @@ class _Proxsuite:
             x, (y, z) = warm[0], warm[1]
         self.solver.solve(x, y, z)
         result = self.solver.results
+        # Its infeasibility flag fires on feasible MPC QPs (seen with rate limits and a
+        # soft bound): not a certificate here, a failed solve.
         status = {
             proxqp.QPSolverOutput.PROXQP_SOLVED: "solved",
             proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: "inaccurate",
-            proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: "infeasible",
         }.get(result.info.status, "failed")
-        if status == "infeasible":
+        if status == "failed":
             return None, None, status, int(result.info.iter)
         return (
             np.array(result.x),
@@ -653,7 +676,7 @@ class _Osqp:
                 polishing=True,
                 eps_abs=cfg.tolerance,
                 eps_rel=cfg.tolerance,
-                max_iter=cfg.max_iter,
+                max_iter=cfg.max_iter or ITERATIVE_MAX_ITER,
                 time_limit=1e10 if cfg.time_limit is None else cfg.time_limit,
                 warm_starting=True,
                 adaptive_rho=True,
@@ -691,6 +714,7 @@ class _Admm:
 
     def __init__(self, qp: MpcQp):
         self.A, self.P, self.config = qp.Aqp, qp.P, qp.config
+        self.max_iter = qp.config.max_iter or ITERATIVE_MAX_ITER
         self.rho = np.linalg.eigvalsh(self.P).max() / 3.0
         self.factor = scipy.linalg.cho_factor(
             self.P + self.SIGMA * np.eye(self.P.shape[0]) + self.rho * self.A.T @ self.A
@@ -702,7 +726,7 @@ class _Admm:
         y = np.zeros(A.shape[0]) if warm is None else warm[1].copy()
         z = np.clip(A @ x, lo, hi)
         eps = self.config.tolerance
-        for it in range(1, self.config.max_iter + 1):
+        for it in range(1, self.max_iter + 1):
             x_tilde = scipy.linalg.cho_solve(self.factor, sigma * x - q + A.T @ (rho * z - y))
             z_tilde = A @ x_tilde
             x = alpha * x_tilde + (1 - alpha) * x
@@ -717,7 +741,7 @@ class _Admm:
                     1 + max(np.abs(Px).max(), np.abs(Aty).max(), np.abs(q).max())
                 ):
                     return x, y, "solved", it
-        return x, y, "inaccurate", self.config.max_iter
+        return x, y, "inaccurate", self.max_iter
 
 
 class _Fista:
@@ -725,9 +749,8 @@ class _Fista:
     step 1/L with L = λ_max(2H). Input boxes only (no rate or state rows)."""
 
     def __init__(self, qp: MpcQp):
-        if qp.has_rate or qp.num_slack or qp.num_general:
-            raise ValueError("the fista solver handles input boxes only; use daqp or osqp")
         self.H2, self.config, self.nu = qp.P, qp.config, qp.N * qp.m
+        self.max_iter = qp.config.max_iter or ITERATIVE_MAX_ITER
         self.L = np.linalg.eigvalsh(self.H2).max()
         self.rows = qp.Aqp.shape[0]
 
@@ -736,7 +759,7 @@ class _Fista:
         lo_u, hi_u = lo[: self.nu], hi[: self.nu]
         x = np.clip(np.zeros(H2.shape[0]) if warm is None else warm[0], lo_u, hi_u)
         yk, t = x.copy(), 1.0
-        for it in range(1, self.config.max_iter + 1):
+        for it in range(1, self.max_iter + 1):
             x_next = np.clip(yk - (H2 @ yk + q) / L, lo_u, hi_u)
             if (yk - x_next) @ (x_next - x) > 0:  # momentum points uphill: restart
                 t, yk = 1.0, x.copy()
@@ -747,7 +770,7 @@ class _Fista:
             x, t = x_next, t_next
             if step < self.config.tolerance:
                 return x, np.zeros(self.rows), "solved", it
-        return x, np.zeros(self.rows), "inaccurate", self.config.max_iter
+        return x, np.zeros(self.rows), "inaccurate", self.max_iter
 
 
 _WORKSPACES = {
