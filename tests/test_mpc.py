@@ -52,7 +52,6 @@ def test_unconstrained_mpc_is_the_lqr_law_about_the_operating_point(rng, solver)
         x_op=x_op,
         u_op=u_op,
     )
-    _, K = scipy.linalg.solve_discrete_are(AD, BD, Q, R), None
     P = scipy.linalg.solve_discrete_are(AD, BD, Q, R)
     K = np.linalg.solve(R + BD.T @ P @ BD, BD.T @ P @ AD)
     for _ in range(5):
@@ -95,10 +94,10 @@ def _lsq_oracle(A, B, config, x_op, u_op, x0):
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_limits_are_absolute_about_a_non_zero_operating_point(solver):
     # The reproducer: hover-like u_op = 9.81, limits 0 ≤ u ≤ 12 (absolute).
-    config = MpcConfig(horizon=10, Q=[[1.0]], R=[[0.01]], u_min=0.0, u_max=12.0, solver=solver)
-    config_kw = dict(max_iter=20000, tolerance=1e-10) if solver in ("admm", "fista") else {}
-    if config_kw:
-        config = MpcConfig(**(config.__dict__ | config_kw))
+    tight = dict(max_iter=20000, tolerance=1e-10) if solver in ("admm", "fista") else {}
+    config = MpcConfig(
+        horizon=10, Q=[[1.0]], R=[[0.01]], u_min=0.0, u_max=12.0, solver=solver, **tight
+    )
     A, B = np.array([[1.0]]), np.array([[0.1]])
     mpc = MpcQp(A, B, config, x_op=[0.0], u_op=[9.81])
     for x0 in (-5.0, 5.0, 0.3):

@@ -22,7 +22,6 @@ bitwise identical.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from modelfirst.systems.controllers.mpc import DaqpWorkspace, MpcConfig, MpcStatus, project_input
@@ -84,23 +83,16 @@ class UnicycleTrackingMpc(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.T, 0.0, self._update)
         self.DeclareStateOutputPort("command", self._u)
         self.DeclareStateOutputPort("status", self._status)
-        structure = sp.csc_matrix(
-            (
-                self._values(np.zeros((horizon + 1, 3)), np.ones((horizon + 1, 2))),
-                self._A_csc.indices,
-                self._A_csc.indptr,
-            ),
-            shape=self._shape,
-        ).toarray()
+        structure = self._matrix(np.zeros((horizon + 1, 3)), np.ones((horizon + 1, 2)))
         equality = np.zeros(self._shape[0], bool)
         equality[4 * horizon :] = True
-        self._workspace = DaqpWorkspace(self._P.toarray(), structure, equality, MpcConfig())
+        self._workspace = DaqpWorkspace(self._P, structure, equality, MpcConfig())
 
     # --- QP structure -----------------------------------------------------------------
 
     def _pattern(self):
         """Fixed sparsity: z = [δu_0..δu_{N−1} (2N), e_1..e_N (3N)]; rows: δu box,
-        Δu rate, dynamics. Dynamics values change each step, in place."""
+        Δu rate, dynamics; the dynamics values change each step (:meth:`_matrix`)."""
         N = self.N
         nu, ne = 2 * N, 3 * N
         rows, cols = [], []
@@ -132,15 +124,11 @@ class UnicycleTrackingMpc(LeafSystem):
                 cols.append(du + b)
         self._rows, self._cols = np.array(rows), np.array(cols)
         self._shape = (r + ne, nu + ne)
-        order = sp.csc_matrix(
-            (np.arange(1, len(rows) + 1, dtype=float), (self._rows, self._cols)), shape=self._shape
-        )
-        self._perm = order.data.astype(int) - 1  # csc slot -> triplet index
-        self._A_csc = order
         diag = np.concatenate([np.tile(np.diag(self.R), N), np.tile(np.diag(self.Q), N)])
-        self._P = sp.diags(2 * diag, format="csc")
+        self._P = np.diag(2 * diag)
 
-    def _values(self, ref, u_ref):
+    def _matrix(self, ref, u_ref):
+        """The constraint matrix (dense) of the linearisation along ``ref``, ``u_ref``."""
         N, T = self.N, self.T
         values = [1.0] * (2 * N)
         for i in range(2 * N):
@@ -151,7 +139,9 @@ class UnicycleTrackingMpc(LeafSystem):
             if k > 0:
                 values += [-1.0, -1.0, -1.0, T * v * np.sin(theta), -T * v * np.cos(theta)]
             values += [-T * np.cos(theta), -T * np.sin(theta), -T]
-        return np.array(values)[self._perm]
+        A = np.zeros(self._shape)
+        A[self._rows, self._cols] = values
+        return A
 
     def preview(self, t):
         """Reference poses at t + kT (k = 0..N) and feed-forward inputs (v_r, ω_r)."""
@@ -199,9 +189,6 @@ class UnicycleTrackingMpc(LeafSystem):
         dyn[:3] = A0 @ e0
         lo = np.concatenate([lo_box, lo_rate, dyn])
         hi = np.concatenate([hi_box, hi_rate, dyn])
-        values = self._values(poses, u_r)
-        A = sp.csc_matrix(
-            (values, self._A_csc.indices, self._A_csc.indptr), shape=self._shape
-        ).toarray()
+        A = self._matrix(poses, u_r)
         z, _, status, _ = self._workspace.solve(np.zeros(self._shape[1]), lo, hi, A=A)
         return z if status == "solved" else None

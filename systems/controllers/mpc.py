@@ -52,13 +52,20 @@ from typing import ClassVar
 
 import daqp
 import numpy as np
+import osqp
 import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from modelfirst.systems.validation import as_matrix, check_choice, check_positive, state_space
+from modelfirst.systems.validation import (
+    as_matrix,
+    check_choice,
+    check_positive,
+    check_vector,
+    state_space,
+)
 
 SOLVERS = ("daqp", "proxsuite", "osqp", "admm", "fista")
 FORMS = ("prestabilised", "condensed", "sparse")
@@ -328,12 +335,6 @@ class MpcQp:
         if self._dynamics is not None:
             self.equality[self._dynamics :] = True
 
-    def _check(self, name, value, size):
-        v = np.asarray(value, float)
-        if v.shape != (size,):
-            raise ValueError(f"{name} must have shape ({size},); found {v.shape}")
-        return v
-
     def qp(self, x0, r=None, u_ref=None, u_prev=None):
         """(q, l, u) of ½ zᵀPz + qᵀz s.t. l ≤ A z ≤ u for this step (P and A are fixed).
 
@@ -342,7 +343,7 @@ class MpcQp:
         the input applied last (m; ``None``: the first rate limit is free).
         """
         N, n, m, ns = self.N, self.n, self.m, self.num_slack
-        dx0 = self._check("x0", x0, n) - self.x_op
+        dx0 = check_vector("x0", x0, n) - self.x_op
         q = self._q_x @ dx0 + self._q_s
         if r is not None:
             r = np.asarray(r, float)
@@ -353,9 +354,9 @@ class MpcQp:
             else:
                 raise ValueError(f"r must have shape ({n},) or ({N}, {n}); found {r.shape}")
         if u_ref is not None:
-            q = q + self._q_u @ (self._check("u_ref", u_ref, m) - self.u_op)
+            q = q + self._q_u @ (check_vector("u_ref", u_ref, m) - self.u_op)
         if u_prev is not None:
-            u_prev = self._check("u_prev", u_prev, m)
+            u_prev = check_vector("u_prev", u_prev, m)
         lo, hi = self._lo0.copy(), self._hi0.copy()
         cu = self.Uc @ dx0
         lo[: N * m] -= cu
@@ -385,7 +386,7 @@ class MpcQp:
 
     def inputs(self, z, x0) -> np.ndarray:
         """The absolute input sequence (N×m) of a solution z for the state x0."""
-        dx0 = self._check("x0", x0, self.n) - self.x_op
+        dx0 = check_vector("x0", x0, self.n) - self.x_op
         U = self.Uz @ np.asarray(z, float) + self.Uc @ dx0
         return (U.reshape(self.N, self.m) + self.u_op).copy()
 
@@ -661,8 +662,6 @@ class _Osqp:
         self.dirty = False
 
     def solve(self, q, lo, hi, warm):
-        import osqp
-
         cfg = self.config
         if self.solver is None:
             self.solver = osqp.OSQP()
