@@ -461,6 +461,227 @@ def bench_mpc(session: Session) -> dict:
     return {"benchmark": "mpc", "rows": rows}
 
 
+def _naive_pursuit(path, pose, lookahead):
+    """The textbook step the baseline runs: the nearest point searched over the whole path,
+    then the first point ``lookahead`` beyond it, then κ = 2 sin α / L_d."""
+    nearest = int(np.argmin(np.hypot(*(path - pose[:2]).T)))
+    ahead = np.hypot(*(path[nearest:] - pose[:2]).T) >= lookahead
+    carrot = path[nearest + (int(np.argmax(ahead)) if ahead.any() else len(ahead) - 1)]
+    alpha = np.arctan2(carrot[1] - pose[1], carrot[0] - pose[0]) - pose[2]
+    return 2.0 * np.sin(alpha) / lookahead
+
+
+def _naive_window(pose, velocity, circles, config, period):
+    """PythonRobotics-style dynamic window: one Euler rollout and one distance loop per
+    (v, ω) sample, in Python (the baseline of the vectorised evaluation)."""
+    v0, w0 = velocity
+    best, choice = -np.inf, (0.0, 0.0)
+    for v in np.linspace(
+        max(config.v_min, v0 - config.a_max * period),
+        min(config.v_max, v0 + config.a_max * period),
+        config.v_samples,
+    ):
+        for w in np.linspace(
+            max(-config.omega_max, w0 - config.alpha_max * period),
+            min(config.omega_max, w0 + config.alpha_max * period),
+            config.omega_samples,
+        ):
+            x, y, theta, clearance = *pose, np.inf
+            for _ in range(config.steps):
+                theta += w * config.rollout_step
+                x += v * np.cos(theta) * config.rollout_step
+                y += v * np.sin(theta) * config.rollout_step
+                d = np.hypot(circles[:, 0] - x, circles[:, 1] - y) - circles[:, 2]
+                clearance = min(clearance, float(d.min()) - config.robot_radius)
+            if clearance <= 0.0:
+                continue
+            score = -np.hypot(10.0 - x, y) + min(clearance, config.clearance_cap) + v
+            if score > best:
+                best, choice = score, (v, w)
+    return choice
+
+
+@benchmark("safety")
+def bench_safety(session: Session) -> dict:
+    """Per-step cost of the navigation blocks against a baseline measured in the same run:
+    pure pursuit (windowed search) vs the textbook whole-path search; the CBF filter (2
+    inputs, 20 circles; the compiled exact QP, and the Drake block's step) vs the same QP
+    set up and solved from scratch by OSQP and by Clarabel, with the largest input
+    difference; the dynamic window (20 × 20 samples, 1 s horizon, 20 circles) vectorised
+    vs a per-sample Python loop; and nav-grid-20's simulated seconds per wall second (the
+    whole stack on the 1 kHz cascade, and on the kinematic plant)."""
+    import clarabel
+    import osqp
+    from scipy import sparse
+
+    from modelfirst.diagrams.registry import get_scenario
+    from modelfirst.diagrams.worlds import grid20_trajectory
+    from modelfirst.systems.controllers.dwa import DwaConfig, evaluate_window
+    from modelfirst.systems.controllers.pure_pursuit import (
+        PurePursuitConfig,
+        PurePursuitLaw,
+        PursuitPath,
+    )
+    from modelfirst.systems.safety import CbfConfig, CbfFilter, Obstacles, UnicycleCbf
+
+    rng = np.random.default_rng(0)
+    rows = []
+    # Pure pursuit along the grid-20 plan sampled every 5 mm.
+    trajectory = grid20_trajectory()
+    times = np.linspace(trajectory.start_time(), trajectory.end_time(), 200)
+    poses = np.array([trajectory.value(t).ravel() for t in times])
+    dense = np.array(
+        [
+            trajectory.value(t).ravel()[:2]
+            for t in np.linspace(trajectory.start_time(), trajectory.end_time(), 2000)
+        ]
+    )
+    law = PurePursuitLaw(PurePursuitConfig(use_collision_detection=False), period=1 / 16)
+    path = PursuitPath.from_array(dense)
+    memory = PurePursuitLaw.initial_memory(path)
+    memories = [memory]
+    for pose in poses[:-1]:
+        memories.append(law.step(path, memories[-1], pose))
+    k = iter(range(10**9))
+
+    def ours():
+        i = next(k) % len(poses)
+        law.step(path, memories[i], poses[i])
+
+    def naive():
+        i = next(k) % len(poses)
+        _naive_pursuit(dense, poses[i], 0.3)
+
+    ours_us = median_seconds(ours, repeat=2000) * 1e6
+    naive_us = median_seconds(naive, repeat=2000) * 1e6
+    rows.append(
+        {
+            "case": "pure pursuit step, grid-20 plan (2000 points)",
+            "ours": "PurePursuitLaw.step (search window ahead of the progress)",
+            "ours_us": ours_us,
+            "baseline": "nearest point and carrot searched over the whole path",
+            "baseline_us": naive_us,
+            "speedup": naive_us / ours_us,
+        }
+    )
+    session.progress(0.2, "bench safety")
+    # CBF filter: 2 inputs, 20 circles around the robot.
+    circles = np.column_stack([rng.uniform(-2, 2, (20, 2)), rng.uniform(0.1, 0.3, 20)])
+    circles = circles[np.hypot(*circles[:, :2].T) > circles[:, 2] + 0.5]
+    circles = np.vstack([circles, [[0.6, 0.05, 0.1]] * (20 - len(circles))])[:20]
+    obstacles = Obstacles(circles=circles)
+    model = UnicycleCbf(radius=0.15, lookahead=0.05, v_min=-0.5, v_max=0.5, omega_max=2.0)
+    cbf = CbfFilter(model, obstacles=obstacles, config=CbfConfig(alpha=2.0))
+    states = np.column_stack([rng.uniform(-0.1, 0.1, (200, 2)), rng.uniform(-np.pi, np.pi, 200)])
+    commands = np.column_stack([rng.uniform(0, 0.5, 200), rng.uniform(-1, 1, 200)])
+    i = iter(range(10**9))
+
+    def filtered():
+        j = next(i) % 200
+        return cbf.filter(states[j], commands[j])
+
+    ours_us = median_seconds(filtered, repeat=2000) * 1e6
+
+    def osqp_solve(P, q, A, lo, hi):
+        solver = osqp.OSQP()
+        # No polishing: OSQP prints a line to stdout for every polished solve.
+        solver.setup(
+            sparse.csc_matrix(P),
+            q,
+            sparse.csc_matrix(A),
+            lo,
+            hi,
+            verbose=False,
+            eps_abs=1e-9,
+            eps_rel=1e-9,
+        )
+        return solver.solve().x
+
+    def clarabel_solve(P, q, A, lo, hi):
+        finite_lo, finite_hi = np.isfinite(lo), np.isfinite(hi)
+        G = sparse.csc_matrix(np.vstack([A[finite_hi], -A[finite_lo]]))
+        h = np.concatenate([hi[finite_hi], -lo[finite_lo]])
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        solver = clarabel.DefaultSolver(
+            sparse.csc_matrix(np.triu(P)), q, G, h, [clarabel.NonnegativeConeT(len(h))], settings
+        )
+        return np.array(solver.solve().x)
+
+    peers, errors = {}, {"osqp": 0.0, "clarabel": 0.0}
+    for name, solve in (("osqp", osqp_solve), ("clarabel", clarabel_solve)):
+        spent = []
+        for j in range(100):
+            data = cbf.qp_data(states[j], commands[j])
+            start = time.perf_counter()
+            u = solve(*data)
+            spent.append(time.perf_counter() - start)
+            errors[name] = max(
+                errors[name],
+                float(np.abs(u - cbf.filter(states[j], commands[j]).safe_command).max()),
+            )
+        peers[name] = float(np.median(spent) * 1e6)
+    for name in ("osqp", "clarabel"):
+        rows.append(
+            {
+                "case": "CBF filter step, unicycle, 2 inputs, 20 circles",
+                "ours": "CbfFilter.filter (rows + exact 2-input QP, compiled)",
+                "ours_us": ours_us,
+                "baseline": f"the same QP set up and solved by {name} from scratch",
+                "baseline_us": peers[name],
+                "speedup": peers[name] / ours_us,
+                "max_abs_u_difference": errors[name],
+            }
+        )
+    session.progress(0.5, "bench safety")
+    # Dynamic window: 20 × 20 samples, 1 s horizon, 20 circles.
+    config = DwaConfig(v_max=0.5, robot_radius=0.15)
+    dwa_circles = np.column_stack(
+        [rng.uniform(0.5, 4.0, 20), rng.uniform(-1.5, 1.5, 20), rng.uniform(0.1, 0.2, 20)]
+    )
+    dwa_obstacles = Obstacles(circles=dwa_circles)
+    pose, velocity = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0])
+
+    def window():
+        evaluate_window(config, pose, velocity, 1 / 16, goal=(10.0, 0.0), obstacles=dwa_obstacles)
+
+    ours_ms = median_seconds(window, repeat=100) * 1e3
+    naive_ms = (
+        median_seconds(lambda: _naive_window(pose, velocity, dwa_circles, config, 1 / 16), repeat=3)
+        * 1e3
+    )
+    rows.append(
+        {
+            "case": "DWA step, 20 × 20 samples, 1 s horizon, 20 circles",
+            "ours": "evaluate_window (vectorised rollouts, exact arcs)",
+            "ours_ms": ours_ms,
+            "baseline": "per-sample Euler rollout and distance loop in Python",
+            "baseline_ms": naive_ms,
+            "speedup": naive_ms / ours_ms,
+        }
+    )
+    session.progress(0.7, "bench safety")
+    scenario = get_scenario("nav-grid-20")
+    for plant in ("cascade", "kinematic"):
+        spent = []
+        for _ in range(3):
+            start = time.perf_counter()
+            _, result = scenario.run({"plant": plant}, session=session.quiet())
+            spent.append(time.perf_counter() - start)
+        simulated = result.metrics["duration_s"]
+        rows.append(
+            {
+                "case": f"nav-grid-20 end to end, {plant} plant",
+                "ours": "the navigation stack to the goal (build, simulate, metrics, figures)",
+                "sim_s": simulated,
+                "wall_s": float(np.median(spent)),
+                "real_time_factor": simulated / float(np.median(spent)),
+            }
+        )
+    session.progress(1.0, "bench safety")
+    return {"benchmark": "safety", "rows": rows}
+
+
 @benchmark("hw")
 def bench_hw(session: Session) -> dict:
     """The bridge's own cost per step (receive update + COMMAND_LONG and setpoint

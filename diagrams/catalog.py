@@ -51,10 +51,37 @@ BENCHMARKS = {
     "plants": "plant dynamics and simulation: batch numpy vs per-state Drake, Python vs C++",
     "planners": "grid A* vs scipy Dijkstra and heapq A*; OMPL sampling planners",
     "mpc": "MPC QP solvers (ours, daqp, proxsuite, OSQP, Clarabel) on one closed loop's QPs",
+    "safety": "pure pursuit, CBF filter (vs OSQP, Clarabel), DWA steps; nav-grid-20 speed",
     "hw": "MAVLink bridge step and loop jitter in the paced loop vs a pymavlink round trip",
     "cli": "start-up of modelfirst --help and list vs importing pydrake.systems.framework",
 }
 """``modelfirst bench NAME``: the benchmarks of :mod:`modelfirst.diagrams.benchmarks`."""
+
+NAV_PARAMETERS = dict(
+    duration=30.0,
+    controller="pursuit",  # or "dwa"
+    lookahead=0.3,
+    period=0.05,  # the course's 20 Hz
+    v_max=0.3,
+    robot_radius=0.15,
+    margin=0.05,
+    corner_radius=0.3,
+    cbf=True,
+    cbf_gain=2.0,
+    collision_monitor=True,
+    safety_period=1.0 / 64.0,  # the filter, smoother, watchdog and monitor
+    plant="cascade",  # or "kinematic" (the Unicycle plant, no inner loop)
+)
+"""The navigation stack's parameters (:mod:`modelfirst.diagrams.navigation`)."""
+
+NAV_METRICS = (
+    "goal_reached",
+    "collisions",
+    "min_clearance_m",
+    "max_cross_track_error_m",
+    "duration_s",
+    "filter_active_fraction",
+)
 
 PENDULUM_LQR = dict(period=1.0 / 128.0, q_theta=10.0, q_theta_dot=1.0, r=0.1)
 
@@ -601,6 +628,166 @@ SCENARIOS: tuple[Entry, ...] = (
                 "goal_theta": math.pi / 2,
             },
         },
+    ),
+    Entry(
+        "nav-grid-20",
+        module="navigation",
+        description=(
+            "Course exercise 3 end to end: the 20×20 grid (10 cm cells, robot radius 15 cm + 5 cm"
+            " margin) planned with A* on the inflated map, string-pulled and filleted, followed "
+            "by pure pursuit at 20 Hz with L_d = 0.3 m, through the CBF filter, the velocity "
+            "smoother, the command watchdog and the collision monitor, on the differential "
+            "drive with its 1 kHz wheel-speed PI loop (cascade)."
+        ),
+        metrics=NAV_METRICS,
+        parameters=NAV_PARAMETERS,
+    ),
+    Entry(
+        "nav-replan",
+        module="navigation",
+        description=(
+            "The grid-20 stack with obstacles the map lacks: they appear on the planned path "
+            "during the run, the robot sees them within 1 m, the grid replanner searches again "
+            "from where the robot is and pure pursuit follows the new path to the goal."
+        ),
+        metrics=(*NAV_METRICS, "replans"),
+        parameters=NAV_PARAMETERS | {"duration": 40.0},
+    ),
+    Entry(
+        "ackermann-pursuit",
+        module="navigation",
+        description=(
+            "Challenge ★ (2): pure pursuit on the Ackermann car, φ = arctan(2 L sin α / L_d) "
+            "saturated at φ_max, along a Reeds-Shepp path with a cusp (a reverse segment "
+            "followed in reverse), L = 0.3 m, φ_max = 30°."
+        ),
+        metrics=(
+            "goal_reached",
+            "max_abs_steering_rad",
+            "steering_max_rad",
+            "max_cross_track_error_m",
+            "cusps",
+            "duration_s",
+        ),
+        parameters={
+            "duration": 40.0,
+            "lookahead": 0.4,
+            "period": 0.05,
+            "v_max": 0.4,
+            "wheelbase": 0.3,
+            "steering_max_deg": 30.0,
+            "turning_radius": 0.8,
+            "goal_x": 2.0,
+            "goal_y": 1.5,
+            "goal_theta_deg": 180.0,
+        },
+    ),
+    Entry(
+        "dwa-corridor",
+        module="navigation",
+        description=(
+            "The dynamic window through a cluttered corridor (8 m × 1.6 m, seeded circles): "
+            "20 × 20 (v, ω) samples, 1 s rollouts, score = heading + clearance + speed, with "
+            "hysteresis against switching between near-equal candidates."
+        ),
+        metrics=("goal_reached", "collisions", "min_clearance_m", "switches", "duration_s"),
+        parameters={
+            "duration": 60.0,
+            "obstacles": 10,
+            "seed": 3,
+            "v_max": 0.5,
+            "robot_radius": 0.15,
+            "hysteresis": 0.05,
+        },
+    ),
+    Entry(
+        "cbf-crossing",
+        module="safety",
+        description=(
+            "A nominal go-to-goal controller that drives straight through obstacles (circles, a "
+            "polygon, a wall segment); the CBF safety filter (unicycle, look-ahead point) keeps "
+            "the robot out with a minimal change of command."
+        ),
+        metrics=(
+            "goal_reached",
+            "collisions",
+            "min_clearance_m",
+            "margin_m",
+            "filter_active_fraction",
+            "collisions_without_filter",
+        ),
+        parameters={"duration": 25.0, "v_max": 0.4, "gain": 1.0, "margin": 0.05, "seed": 0},
+    ),
+    Entry(
+        "cbf-moving-obstacle",
+        module="safety",
+        description=(
+            "An obstacle crossing the robot's way at constant, known velocity: the filter's "
+            "barrier carries its motion (∂h/∂t) and the robot yields, then goes on to the goal."
+        ),
+        metrics=("goal_reached", "collisions", "min_clearance_m", "filter_active_fraction"),
+        parameters={"duration": 20.0, "v_max": 0.4, "obstacle_speed": 0.3, "margin": 0.05},
+    ),
+    Entry(
+        "watchdog-stop",
+        module="safety",
+        description=(
+            "The command stream stops mid-run (the controller dies); the watchdog sees no fresh "
+            "command within 0.2 s and brakes to v = 0 at its deceleration limit, then resumes "
+            "when commands return."
+        ),
+        metrics=("stop_time_s", "expected_stop_time_s", "stopped", "resumed"),
+        parameters={
+            "duration": 6.0,
+            "v": 0.4,
+            "stop_at": 2.0,
+            "resume_at": 4.5,
+            "timeout": 0.2,
+            "decel": 1.0,
+        },
+    ),
+    Entry(
+        "collision-monitor",
+        module="safety",
+        description=(
+            "An obstacle appears in front of the robot: first inside the slowdown zone (speed "
+            "scaled), then inside the stop zone (zero), independently of the controller; the "
+            "approach zone slows the robot so that the time to collision stays ≥ 1.2 s."
+        ),
+        metrics=("slowdown_ratio_measured", "stopped", "min_clearance_m", "collisions"),
+        parameters={"duration": 8.0, "v": 0.3},
+    ),
+    Entry(
+        "safety-montecarlo",
+        module="safety",
+        description=(
+            "1000 seeded random worlds (circles) with random nominal commands, with and without "
+            "the CBF filter (batch form, unicycle in numpy), in parallel processes with a "
+            "progress bar: no collision with the filter."
+        ),
+        metrics=(
+            "worlds",
+            "collisions_with_filter",
+            "collisions_without_filter",
+            "min_clearance_m",
+            "relaxed_steps",
+        ),
+        parameters={"worlds": 1000, "obstacles": 8, "steps": 400, "seed": 0, "workers": 2},
+    ),
+    Entry(
+        "rover-nav",
+        module="hardware",
+        kind="hw",
+        vehicle="rover",
+        description=(
+            "The nav-grid-20 stack (A*, pure pursuit at 20 Hz, CBF filter, smoother, watchdog, "
+            "collision monitor; the map in the rover's local frame, armed at the start) on "
+            "the Unicycle plant with `run`, or through the rover bridge with `modelfirst hw "
+            "rover-nav` (the simulated board by default)."
+        ),
+        metrics=NAV_METRICS,
+        parameters={k: v for k, v in NAV_PARAMETERS.items() if k != "plant"}
+        | {"safety_period": 0.02},  # on the session's 10 ms tick
     ),
     Entry(
         "rover-square",

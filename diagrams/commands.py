@@ -244,6 +244,7 @@ def hw_command(
         "description": scenario.description,
         "parameters": params,
         "metrics": result.metrics,
+        **result.data,
         "connection": connect,
         "simulated_board": board is not None,
         "interrupted_at_s": session.interrupted_at,  # Ctrl-C: what ran is reported

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from modelfirst.diagrams.navigation import NavWorld
 from modelfirst.planners.collision import ArmChecker, Obstacles
 from modelfirst.planners.grid import OccupancyGrid, astar
 from modelfirst.planners.smoothing import fillet, string_pull, time_parameterize
@@ -61,3 +62,24 @@ def arm_problem(p):
     arm = PlanarArm(link_lengths=(p.link1, p.link2))
     checker = ArmChecker(arm, Obstacles(circles=ARM_OBSTACLES), half_width=p.half_width)
     return arm, checker
+
+
+def grid20_world(unknown=(), appear=(), *, at_origin: bool = False) -> NavWorld:
+    """The exercise's map, start (0.25, 0.25, 0) and goal (1.75, 1.75) [m], with circles
+    ``unknown`` to the planner appearing at ``appear`` [s]. ``at_origin``: everything
+    shifted by −start, so the robot starts at (0, 0) (a rover's local frame begins where
+    it was armed)."""
+    shift = (-0.25, -0.25) if at_origin else (0.0, 0.0)
+    grid = grid20_map()
+    circles = np.array(GRID20_BLOCKS, float)
+    circles[:, :2] += shift
+    unknown = np.array(unknown, float).reshape(-1, 3)
+    unknown[:, :2] += shift
+    return NavWorld(
+        OccupancyGrid(grid.occupied, grid.resolution, tuple(np.asarray(grid.origin) + shift)),
+        Obstacles(circles=circles, polygons=[np.array(p) + shift for p in GRID20_WALLS]),
+        (0.25 + shift[0], 0.25 + shift[1], 0.0),
+        (1.75 + shift[0], 1.75 + shift[1]),
+        unknown=unknown,
+        appear=appear,
+    )

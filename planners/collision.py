@@ -13,87 +13,18 @@ size).
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
 from modelfirst.systems.plants.planar_arm import PlanarArm
+from modelfirst.systems.safety.geometry import (
+    Obstacles,
+    inside_polygon,
+    point_segment_sq,
+    segment_segment_sq,
+)
 from modelfirst.systems.validation import check_positive
-
-
-@dataclass(frozen=True, eq=False)
-class Obstacles:
-    """Circles (k, 3), polygons (list of (m, 2)), segments (k, 2, 2), all in metres."""
-
-    circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    polygons: tuple = ()
-    segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
-
-    def __post_init__(self):
-        circles = np.asarray(self.circles, float).reshape(-1, 3)
-        if np.any(circles[:, 2] < 0):
-            raise ValueError("circle radii must be >= 0")
-        polygons = tuple(np.asarray(p, float) for p in self.polygons)
-        for k, p in enumerate(polygons):
-            if p.ndim != 2 or p.shape[1] != 2 or len(p) < 3:
-                raise ValueError(f"polygon {k} must have shape (m >= 3, 2); found {p.shape}")
-        object.__setattr__(self, "circles", circles)
-        object.__setattr__(self, "polygons", polygons)
-        object.__setattr__(self, "segments", np.asarray(self.segments, float).reshape(-1, 2, 2))
-
-    def packed(self):
-        """Flat arrays for the compiled kernels: circles, edges (e, 2, 2), polygon offsets."""
-        edges = [np.stack([p, np.roll(p, -1, axis=0)], axis=1) for p in self.polygons]
-        offsets = np.cumsum([0] + [len(p) for p in self.polygons]).astype(np.int64)
-        all_edges = np.concatenate(edges) if edges else np.zeros((0, 2, 2))
-        return self.circles, all_edges, offsets, self.segments
-
-
-@njit(cache=True)
-def _point_segment_sq(px, py, ax, ay, bx, by):
-    dx, dy = bx - ax, by - ay
-    length = dx * dx + dy * dy
-    t = 0.0 if length == 0.0 else ((px - ax) * dx + (py - ay) * dy) / length
-    t = min(1.0, max(0.0, t))
-    ex, ey = ax + t * dx - px, ay + t * dy - py
-    return ex * ex + ey * ey
-
-
-@njit(cache=True)
-def _cross(ax, ay, bx, by, cx, cy):
-    return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-
-
-@njit(cache=True)
-def _segments_intersect(ax, ay, bx, by, cx, cy, dx, dy):
-    d1 = _cross(cx, cy, dx, dy, ax, ay)
-    d2 = _cross(cx, cy, dx, dy, bx, by)
-    d3 = _cross(ax, ay, bx, by, cx, cy)
-    d4 = _cross(ax, ay, bx, by, dx, dy)
-    return ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0))
-
-
-@njit(cache=True)
-def _segment_segment_sq(ax, ay, bx, by, cx, cy, dx, dy):
-    if _segments_intersect(ax, ay, bx, by, cx, cy, dx, dy):
-        return 0.0
-    return min(
-        min(_point_segment_sq(ax, ay, cx, cy, dx, dy), _point_segment_sq(bx, by, cx, cy, dx, dy)),
-        min(_point_segment_sq(cx, cy, ax, ay, bx, by), _point_segment_sq(dx, dy, ax, ay, bx, by)),
-    )
-
-
-@njit(cache=True)
-def _inside_polygon(px, py, edges, start, stop):
-    inside = False
-    for e in range(start, stop):
-        ax, ay, bx, by = edges[e, 0, 0], edges[e, 0, 1], edges[e, 1, 0], edges[e, 1, 1]
-        if (ay > py) != (by > py):
-            x = ax + (py - ay) * (bx - ax) / (by - ay)
-            if x > px:
-                inside = not inside
-    return inside
 
 
 @njit(cache=True)
@@ -101,19 +32,22 @@ def capsule_collides(ax, ay, bx, by, radius, circles, edges, offsets, segments):
     """A capsule (segment a→b grown by ``radius``) against every obstacle."""
     for k in range(circles.shape[0]):
         reach = radius + circles[k, 2]
-        if _point_segment_sq(circles[k, 0], circles[k, 1], ax, ay, bx, by) < reach * reach:
+        if point_segment_sq(circles[k, 0], circles[k, 1], ax, ay, bx, by) < reach * reach:
             return True
     r2 = radius * radius
+    # A zero-radius capsule (a point or a path) collides when it meets a segment or an
+    # edge: d² = 0 is contact then, not clearance.
     for k in range(segments.shape[0]):
         s = segments[k]
-        if _segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1]) < r2:
+        d2 = segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1])
+        if d2 < r2 or (radius == 0.0 and d2 == 0.0):
             return True
     for p in range(offsets.size - 1):
-        if _inside_polygon(ax, ay, edges, offsets[p], offsets[p + 1]):
+        if inside_polygon(ax, ay, edges, offsets[p], offsets[p + 1]):
             return True
         for e in range(offsets[p], offsets[p + 1]):
             s = edges[e]
-            d2 = _segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1])
+            d2 = segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1])
             if d2 < r2 or (radius == 0.0 and d2 == 0.0):
                 return True
     return False
@@ -124,18 +58,18 @@ def capsule_clearance(ax, ay, bx, by, radius, circles, edges, offsets, segments)
     """Distance [m] from a capsule to the nearest obstacle (≤ 0 when touching or inside)."""
     best = np.inf
     for k in range(circles.shape[0]):
-        d = np.sqrt(_point_segment_sq(circles[k, 0], circles[k, 1], ax, ay, bx, by))
+        d = np.sqrt(point_segment_sq(circles[k, 0], circles[k, 1], ax, ay, bx, by))
         best = min(best, d - radius - circles[k, 2])
     for k in range(segments.shape[0]):
         s = segments[k]
-        d = np.sqrt(_segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1]))
+        d = np.sqrt(segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1]))
         best = min(best, d - radius)
     for p in range(offsets.size - 1):
-        if _inside_polygon(ax, ay, edges, offsets[p], offsets[p + 1]):
+        if inside_polygon(ax, ay, edges, offsets[p], offsets[p + 1]):
             return -radius
         for e in range(offsets[p], offsets[p + 1]):
             s = edges[e]
-            d = np.sqrt(_segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1]))
+            d = np.sqrt(segment_segment_sq(ax, ay, bx, by, s[0, 0], s[0, 1], s[1, 0], s[1, 1]))
             best = min(best, d - radius)
     return best
 

@@ -302,8 +302,15 @@ class GridReplanner:
         self.path = astar(grid, start, goal, connectivity=connectivity)
         self.searches = 1
 
-    def update(self, cells, occupied) -> GridPath:
-        """Set ``cells`` ((k, 2) indices) to ``occupied`` (bool or (k,) bools); replan if needed."""
+    def update(self, cells, occupied, *, start=None) -> GridPath:
+        """Set ``cells`` ((k, 2) indices) to ``occupied`` (bool or (k,) bools); replan if needed.
+
+        ``start`` (x, y) [m], optional: plan from there from now on (a robot on its way);
+        a start in another cell always searches again."""
+        moved = False
+        if start is not None:
+            cell = self.grid.world_to_cell(start, name="start")
+            moved, self.start = cell != self.start, cell
         cells = np.asarray(cells, int).reshape(-1, 2)
         values = np.broadcast_to(np.asarray(occupied, bool), (len(cells),))
         grid = self.grid.occupied.copy()
@@ -315,7 +322,7 @@ class GridReplanner:
         if self.path.success:
             support = _support(self.path.cells)
             on_path = any(tuple(c) in support for c, v in zip(cells, values, strict=True) if v)
-        if freed or on_path or not self.path.success:
+        if moved or freed or on_path or not self.path.success:
             if grid[self.start] or grid[self.goal]:
                 blocked = "start" if grid[self.start] else "goal"
                 self.path = GridPath(

@@ -121,6 +121,7 @@ class Session:
         steps=50,
         accuracy=1e-6,
         realtime: float | None = None,
+        until=None,
     ):
         """Advance a ``Simulator`` to ``t_final`` [s] in ``steps`` chunks, showing progress.
 
@@ -141,6 +142,10 @@ class Session:
         Ctrl-C ends a real-time run early but normally: the loggers keep what they
         have, :attr:`interrupted_at` says when, and the caller reports as usual.
 
+        ``until(context) -> bool``, optional, is asked after each chunk (each second of a
+        real-time run): True ends the run there (a robot at its goal), and the loggers
+        end at that time.
+
         At the end, every :class:`~modelfirst.systems.plants.Plant` of the diagram goes
         into :attr:`input_faults`: a counting plant with the ``input_faults`` it gained
         in this run (so a context simulated again is not counted twice), any other as
@@ -157,9 +162,11 @@ class Session:
             for k in range(1, steps + 1):
                 simulator.AdvanceTo(t_final * k / steps)
                 self.progress(k / steps, label)
+                if until is not None and until(context):
+                    break
         else:
             try:
-                self._paced(simulator, context, t_final, realtime, label)
+                self._paced(simulator, context, t_final, realtime, label, until)
             except KeyboardInterrupt:
                 self.interrupted_at = context.get_time()
                 if self.progress_stream is not None:
@@ -171,7 +178,7 @@ class Session:
         self.input_faults.uncounted += len(plants) - len(counting)
         return simulator
 
-    def _paced(self, simulator, context, t_final, tick, label):
+    def _paced(self, simulator, context, t_final, tick, label, until):
         ticks = round(t_final / tick)
         per_second = max(1, round(1.0 / tick))
         origin = time.perf_counter() - context.get_time()
@@ -185,6 +192,8 @@ class Session:
             simulator.AdvanceTo(k * tick)
             if k % per_second == 0:
                 self._status(context, k / ticks, label)
+                if until is not None and until(context):
+                    break
 
     def _status(self, context, fraction, label):
         if self.monitor is None or self.progress_stream is None:

@@ -87,6 +87,25 @@ def test_replanning_equals_fresh_astar(rng):
     assert planner.searches < 16  # some updates left the plan optimal without a search
 
 
+def test_replanning_from_where_the_robot_is_equals_a_fresh_search(rng):
+    grid = OccupancyGrid(np.zeros((30, 30), bool), 0.1)
+    planner = GridReplanner(grid, (0.05, 0.05), (2.95, 2.95))
+    searches = planner.searches
+    # Same cell: nothing changed, the plan stands.
+    planner.update(np.zeros((0, 2), int), False, start=(0.09, 0.01))
+    assert planner.searches == searches
+    for k in range(1, 8):
+        start = (0.3 * k + 0.05, 0.2 * k + 0.05)
+        cells = rng.integers(0, 30, size=(6, 2))
+        cells = cells[~(cells == 29).all(axis=1)]
+        cells = cells[~np.all(cells == planner.grid.world_to_cell(start), axis=1)]
+        updated = planner.update(cells, True, start=start)
+        fresh = astar(planner.grid, start, (2.95, 2.95))
+        assert updated.success == fresh.success
+        assert updated.cost == pytest.approx(fresh.cost, rel=1e-12)
+        assert tuple(updated.cells[0]) == planner.grid.world_to_cell(start)
+
+
 def test_no_path_is_a_result_and_bad_endpoints_are_errors():
     occupied = np.zeros((10, 10), bool)
     occupied[:, 5] = True

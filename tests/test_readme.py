@@ -80,6 +80,8 @@ def test_every_readme_example_runs_on_its_own_beside_shadowing_modules(shadowed)
     assert defined["A"]["values"][3][1] > 0  # the upright cart-pole is unstable
     assert defined["report"]["stable"] is True
     assert defined["report"]["margins"]["phase_deg"] >= 60.0  # the LQR guarantee
+    # The safety filter's example: never touched the obstacle and went round it.
+    assert defined["clearance"] >= 0.0 and defined["travelled"] > 1.0
 
 
 def test_the_cli_runs_beside_shadowing_modules(shadowed):

@@ -83,6 +83,10 @@ def test_disc_motion_is_a_swept_capsule():
     assert not checker.collides([0.0, 0.0]) and not checker.collides([2.0, 0.0])
     assert not checker.motion_free([0.0, 0.0], [2.0, 0.0])
     assert checker.motion_free([0.0, 1.5], [2.0, 1.5])
+    # A point robot (radius 0) crossing a segment or a polygon edge collides too.
+    point = DiscChecker(0.0, Obstacles(segments=[((0.0, 1.0), (1.0, 0.0))]))
+    assert not point.motion_free([0.0, 0.0], [1.0, 1.0])
+    assert point.motion_free([0.0, 0.0], [0.4, 0.4])
 
 
 def test_fold_limit_is_a_self_collision():

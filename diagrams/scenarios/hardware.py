@@ -13,7 +13,14 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from modelfirst.analysis.fit import FirstOrderPlusDelay, fit_first_order_plus_delay
 from modelfirst.analysis.response import StepMetrics, step_metrics
+from modelfirst.diagrams.navigation import (
+    build_navigation,
+    navigation_config,
+    navigation_result,
+    simulate_to_goal,
+)
 from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.diagrams.worlds import grid20_world
 from modelfirst.hw.bridge import CopterBridge, MotorBridge, RoverBridge
 from modelfirst.hw.link import MavlinkLink
 from modelfirst.hw.machine import Phase
@@ -375,3 +382,29 @@ def copter_velocity(p, session):
     arrays = {"t": t, "state": x, "command": command, "land": land}
     vehicle.report(context, metrics, figures, arrays)
     return ScenarioResult(metrics, figures, arrays=arrays)
+
+
+@register("rover-nav")
+def rover_nav(p, session):
+    world = grid20_world(at_origin=True)  # LOCAL_POSITION_NED starts where the rover armed
+    config = navigation_config(p)
+    builder = DiagramBuilder()
+    vehicle = _Vehicle(
+        builder, session, lambda: Plant(Unicycle(), count_input_faults=True), RoverBridge
+    )
+    nav = build_navigation(builder, world, config, vehicle.system)
+    nav.add_loggers(builder, 2 * TICK)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    simulate_to_goal(
+        session,
+        diagram,
+        context,
+        p.duration,
+        arrived=nav.arrived,
+        label="rover-nav",
+        realtime=vehicle.tick,
+    )
+    result = navigation_result(world, config, nav.logs(context), session)
+    vehicle.report(context, result.metrics, result.figures, result.arrays)
+    return result

@@ -8,6 +8,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from modelfirst.diagrams.navigation import replay_poses
 from modelfirst.diagrams.registry import ScenarioResult, register
 from modelfirst.diagrams.worlds import ARM_OBSTACLES, arm_problem, grid20_map, large_map
 from modelfirst.planners.collision import DiscChecker, Obstacles
@@ -30,10 +31,8 @@ from modelfirst.planners.smoothing import (
 from modelfirst.systems.plants import Ackermann
 from modelfirst.systems.visualizers import (
     MakeArmPainter,
-    MakeMobileBasePainter,
     paint_obstacles,
     paint_occupancy,
-    paint_path,
     set_top_view,
 )
 
@@ -105,22 +104,6 @@ def _map_figure(grid, inflated, raw, pulled, smooth):
     ax.set(xlabel="x [m]", ylabel="y [m]", title="Obstacles (dark), inflation (grey)")
     ax.legend(loc="best")
     return fig
-
-
-def replay_poses(session, trajectory, bounds, *, path_xy=None, radius=0.15, obstacles=None):
-    """Meshcat replay of a mobile base following a (x, y, θ) trajectory, top view."""
-    set_top_view(session.meshcat, *bounds)
-    if path_xy is not None:
-        paint_path(session.meshcat, path_xy)
-    if obstacles is not None:
-        paint_obstacles(session.meshcat, obstacles)
-    builder = DiagramBuilder()
-    source = builder.AddSystem(TrajectorySource(trajectory))
-    painter = builder.AddSystem(MakeMobileBasePainter(session.meshcat, radius=radius))
-    builder.Connect(source.get_output_port(), painter.get_input_port())
-    diagram = builder.Build()
-    duration = trajectory.end_time() - trajectory.start_time()
-    session.simulate(diagram, diagram.CreateDefaultContext(), duration, label="replay", steps=10)
 
 
 def _replay(session, grid, samples, timed):

@@ -15,7 +15,7 @@ from modelfirst.systems.plants.multicopter import (
 )
 from modelfirst.systems.plants.pendulum import Pendulum
 from modelfirst.systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
-from modelfirst.systems.plants.unicycle import Unicycle
+from modelfirst.systems.plants.unicycle import FiniteCommand, MakeCascadedDiffDrive, Unicycle
 
 __all__ = [
     "Ackermann",
@@ -25,9 +25,11 @@ __all__ = [
     "DiscreteMotor",
     "DoubleIntegrator",
     "Equilibrium",
+    "FiniteCommand",
     "Holonomic",
     "LandMode",
     "LinearPlant",
+    "MakeCascadedDiffDrive",
     "MakePlanarArmMultibody",
     "MakeSimulatedCopter",
     "MakeYawRateCar",

@@ -25,6 +25,8 @@ BLUE = Rgba(0.2, 0.4, 0.8, 1.0)
 ORANGE = Rgba(0.95, 0.55, 0.1, 1.0)
 GREY = Rgba(0.45, 0.45, 0.45, 1.0)
 RED = Rgba(0.8, 0.15, 0.15, 0.8)
+GREEN = Rgba(0.1, 0.7, 0.3, 1.0)
+PURPLE = Rgba(0.5, 0.2, 0.7, 0.8)
 
 
 @dataclass(frozen=True)
@@ -130,6 +132,36 @@ def MakeMobileBasePainter(meshcat, *, radius=0.1, input_name="pose", input_size=
         input_name=input_name,
         input_size=input_size,
         rods=(Rod(radius, BLUE), Rod(0.15 * radius, ORANGE)),
+        rods_fn=rods,
+        prefix=prefix,
+    )
+
+
+def MakeNavigationPainter(meshcat, *, radius=0.15, prefix="robot"):
+    """A mobile base with what its navigation stack is doing, from one input ``trace`` =
+    (x, y, θ [m, m, rad], look-ahead point x, y [m], filter activity in [0, 1]): the disc
+    and heading rod, a green post at the look-ahead point, and a red post above the robot
+    while the safety filter changes the command (its height is the activity)."""
+    check_positive("radius", radius)
+
+    def rods(x):
+        centre, carrot = x[:2], x[3:5]
+        heading = centre + radius * np.array([np.cos(x[2]), np.sin(x[2])])
+        activity = float(np.clip(x[5], 0.0, 1.0))
+        return np.array(
+            [
+                [_planar(centre, 0.0), _planar(centre, 0.04)],
+                [_planar(centre, 0.05), _planar(heading, 0.05)],
+                [_planar(carrot, 0.0), _planar(carrot, 0.12)],
+                [_planar(centre, 0.06), _planar(centre, 0.06 + 0.3 * activity)],
+            ]
+        )
+
+    return RodPainter(
+        meshcat,
+        input_name="trace",
+        input_size=6,
+        rods=(Rod(radius, BLUE), Rod(0.15 * radius, ORANGE), Rod(0.015, GREEN), Rod(0.03, RED)),
         rods_fn=rods,
         prefix=prefix,
     )
