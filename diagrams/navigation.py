@@ -374,6 +374,8 @@ class Navigation:
         }
         if isinstance(self.follower, PurePursuit):
             ports["lookahead"] = self.follower.GetOutputPort("lookahead_point")
+        else:
+            ports["best_rollout"] = self.follower.GetOutputPort("best_rollout")
         if self.cbf is not None:
             ports["cbf_status"] = self.cbf.GetOutputPort("status")
             ports["safe"] = self.cbf.GetOutputPort("safe_command")
@@ -608,6 +610,11 @@ def replay_poses(session, trajectory, bounds, *, path_xy=None, radius=0.15, obst
     session.simulate(diagram, diagram.CreateDefaultContext(), duration, label="replay", steps=10)
 
 
+def filter_acting(status) -> np.ndarray:
+    """Where the CBF filter changed the command: its ``status`` ACTIVE or RELAXED."""
+    return np.isin(status, (CbfStatus.ACTIVE, CbfStatus.RELAXED))
+
+
 def navigation_metrics(world: NavWorld, config: NavigationConfig, logs) -> dict:
     """Goal, collisions and clearance (from the world's exact shapes, independently of the
     stack), cross-track error to the path in force, filter activity."""
@@ -631,9 +638,7 @@ def navigation_metrics(world: NavWorld, config: NavigationConfig, logs) -> dict:
         "max_cross_track_error_m": float(cross_track[moving].max()),
         "duration_s": float(t[at_goal[0]]) if reached else float("nan"),
         "final_distance_to_goal_m": float(distance[-1]),
-        "filter_active_fraction": float(
-            np.mean(np.isin(logs["cbf_status"][:, 0], (CbfStatus.ACTIVE, CbfStatus.RELAXED)))
-        )
+        "filter_active_fraction": float(np.mean(filter_acting(logs["cbf_status"][:, 0])))
         if "cbf_status" in logs
         else 0.0,
         "replans": int(logs["replans"][-1, 0]),
@@ -668,7 +673,7 @@ def navigation_figures(world: NavWorld, config, logs, clearance) -> dict:
     pose = logs["pose"]
     ax_map.plot(pose[:, 0], pose[:, 1], color="tab:blue", label="robot")
     if "cbf_status" in logs:
-        active = logs["cbf_status"][:, 0] != CbfStatus.PASS
+        active = filter_acting(logs["cbf_status"][:, 0])
         ax_map.plot(
             pose[active, 0], pose[active, 1], ".", ms=3, color="tab:orange", label="CBF acting"
         )
@@ -707,15 +712,24 @@ def replay_navigation(session, world: NavWorld, config, logs):
             )
             meshcat.SetProperty(f"dynamic/{k}", "visible", bool(time >= t0), time)
     active = (
-        (logs["cbf_status"][:, 0] != CbfStatus.PASS).astype(float)
+        filter_acting(logs["cbf_status"][:, 0]).astype(float)
         if "cbf_status" in logs
         else np.zeros(len(t))
     )
     lookahead = logs.get("lookahead", logs["pose"][:, :2])
-    trace = np.column_stack([logs["pose"], lookahead, active])
+    trace = [logs["pose"], lookahead, active[:, None]]
+    points = 0
+    if "best_rollout" in logs:  # the dynamic window's choice: 8 of its rollout's points
+        rollout = logs["best_rollout"].reshape(len(t), -1, 2)
+        pick = np.linspace(0, rollout.shape[1] - 1, 8).round().astype(int)
+        trace.append(rollout[:, pick].reshape(len(t), -1))
+        points = len(pick)
+    trace = np.hstack(trace)
     builder = DiagramBuilder()
     source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t, trace.T)))
-    painter = builder.AddSystem(MakeNavigationPainter(meshcat, radius=config.robot_radius))
+    painter = builder.AddSystem(
+        MakeNavigationPainter(meshcat, radius=config.robot_radius, rollout_points=points)
+    )
     builder.Connect(source.get_output_port(), painter.get_input_port())
     diagram = builder.Build()
     session.simulate(diagram, diagram.CreateDefaultContext(), t[-1], label="replay", steps=10)

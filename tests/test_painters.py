@@ -10,6 +10,7 @@ from modelfirst.systems.visualizers import (
     MakeArmPainter,
     MakeCartPolePainter,
     MakeMobileBasePainter,
+    MakeNavigationPainter,
     MakePendulumPainter,
     paint_obstacles,
     paint_path,
@@ -45,6 +46,20 @@ def test_arm_rods_follow_forward_kinematics(meshcat):
     assert rods.shape == (3, 2, 3)
     np.testing.assert_allclose(rods[-1, 1, :2], arm.forward_kinematics(q))
     np.testing.assert_allclose(np.linalg.norm(rods[:, 1] - rods[:, 0], axis=1), arm.link_lengths)
+
+
+def test_navigation_painter_draws_the_carrot_the_filter_and_the_rollout(meshcat):
+    painter = MakeNavigationPainter(meshcat, radius=0.2, rollout_points=2)
+    trace = [1.0, 2.0, np.pi / 2, 1.5, 2.5, 1.0, 1.1, 2.1, 1.2, 2.3]
+    disc, heading, carrot, active, *rollout = painter.rods(trace)
+    np.testing.assert_allclose(heading[1, :2], [1.0, 2.2], atol=1e-15)
+    np.testing.assert_allclose(carrot[:, :2], [[1.5, 2.5]] * 2)
+    assert active[1, 2] - active[0, 2] == pytest.approx(0.3)  # full height when acting
+    assert np.linalg.norm(painter.rods([*trace[:5], 0.0, *trace[6:]])[3][1] - active[0]) == 0
+    np.testing.assert_allclose([r[0, :2] for r in rollout], [[1.1, 2.1], [1.2, 2.3]])
+    assert painter.get_input_port().size() == 10
+    with pytest.raises(ValueError, match="rollout_points"):
+        MakeNavigationPainter(meshcat, rollout_points=-1)
 
 
 def test_mobile_base_heading_rod_points_along_theta(meshcat):

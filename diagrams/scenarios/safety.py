@@ -43,6 +43,7 @@ from modelfirst.diagrams.navigation import (
     clearances,
     collect_logs,
     collisions,
+    filter_acting,
     replay_navigation,
 )
 from modelfirst.diagrams.registry import ScenarioResult, register
@@ -335,7 +336,7 @@ def _goal_metrics(world: NavWorld, logs, clearance) -> dict:
     }
     if "status" in logs:
         status = logs["status"][:until, 0]
-        metrics["filter_active_fraction"] = float(np.mean(status != CbfStatus.PASS))
+        metrics["filter_active_fraction"] = float(np.mean(filter_acting(status)))
         metrics["relaxed_samples"] = int(
             np.count_nonzero(logs["status"][:, 0] == CbfStatus.RELAXED)
         )
@@ -394,7 +395,7 @@ def _shield_figures(world, filtered, unfiltered, clearance, clearance_free, marg
     ax.plot(pose[:, 0], pose[:, 1], color="tab:blue", label="with the filter")
     point = look_ahead_points(pose)
     ax.plot(point[:, 0], point[:, 1], color="tab:cyan", lw=0.6, label="barrier point")
-    active = filtered["status"][:, 0] != CbfStatus.PASS
+    active = filter_acting(filtered["status"][:, 0])
     ax.plot(pose[active, 0], pose[active, 1], ".", ms=3, color="tab:orange", label="filter acting")
     shown = (
         np.searchsorted(t, snapshots) if snapshots else np.linspace(0, len(t) - 1, 12).astype(int)
@@ -472,7 +473,7 @@ def _shielded_scenario(world, p, session, name, *, weights, title, snapshots=(),
     )  # fmt: skip
     point = look_ahead_points(filtered["pose"])
     if session.meshcat is not None:
-        active = filtered["status"][:, 0] != CbfStatus.PASS
+        active = filter_acting(filtered["status"][:, 0])
         line = np.array([world.start[:2], world.goal])
         _replay(session, world, filtered["t"], filtered["pose"], point, active, line)
     arrays = {

@@ -27,6 +27,7 @@ GREY = Rgba(0.45, 0.45, 0.45, 1.0)
 RED = Rgba(0.8, 0.15, 0.15, 0.8)
 GREEN = Rgba(0.1, 0.7, 0.3, 1.0)
 PURPLE = Rgba(0.5, 0.2, 0.7, 0.8)
+YELLOW = Rgba(0.9, 0.8, 0.1, 1.0)
 
 
 @dataclass(frozen=True)
@@ -137,31 +138,44 @@ def MakeMobileBasePainter(meshcat, *, radius=0.1, input_name="pose", input_size=
     )
 
 
-def MakeNavigationPainter(meshcat, *, radius=0.15, prefix="robot"):
+def MakeNavigationPainter(meshcat, *, radius=0.15, rollout_points=0, prefix="robot"):
     """A mobile base with what its navigation stack is doing, from one input ``trace`` =
-    (x, y, θ [m, m, rad], look-ahead point x, y [m], filter activity in [0, 1]): the disc
-    and heading rod, a green post at the look-ahead point, and a red post above the robot
-    while the safety filter changes the command (its height is the activity)."""
+    (x, y, θ [m, m, rad], look-ahead point x, y [m], filter activity in [0, 1], then
+    ``rollout_points`` (x, y) [m] of the local planner's chosen rollout): the disc and
+    heading rod, a green post at the look-ahead point, a red post above the robot while
+    the safety filter changes the command (its height is the activity) and a yellow post
+    at each rollout point (the dynamic window's choice)."""
     check_positive("radius", radius)
+    count = int(rollout_points)
+    if count < 0:
+        raise ValueError(f"rollout_points must be >= 0; found {rollout_points}")
 
     def rods(x):
         centre, carrot = x[:2], x[3:5]
         heading = centre + radius * np.array([np.cos(x[2]), np.sin(x[2])])
         activity = float(np.clip(x[5], 0.0, 1.0))
+        posts = [[_planar(p, 0.0), _planar(p, 0.06)] for p in x[6:].reshape(count, 2)]
         return np.array(
             [
                 [_planar(centre, 0.0), _planar(centre, 0.04)],
                 [_planar(centre, 0.05), _planar(heading, 0.05)],
                 [_planar(carrot, 0.0), _planar(carrot, 0.12)],
                 [_planar(centre, 0.06), _planar(centre, 0.06 + 0.3 * activity)],
+                *posts,
             ]
         )
 
     return RodPainter(
         meshcat,
         input_name="trace",
-        input_size=6,
-        rods=(Rod(radius, BLUE), Rod(0.15 * radius, ORANGE), Rod(0.015, GREEN), Rod(0.03, RED)),
+        input_size=6 + 2 * count,
+        rods=(
+            Rod(radius, BLUE),
+            Rod(0.15 * radius, ORANGE),
+            Rod(0.015, GREEN),
+            Rod(0.03, RED),
+            *[Rod(0.01, YELLOW)] * count,
+        ),
         rods_fn=rods,
         prefix=prefix,
     )
