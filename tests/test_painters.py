@@ -52,6 +52,7 @@ def test_navigation_painter_draws_the_carrot_the_filter_and_the_rollout(meshcat)
     painter = MakeNavigationPainter(meshcat, radius=0.2, rollout_points=2)
     trace = [1.0, 2.0, np.pi / 2, 1.5, 2.5, 1.0, 1.1, 2.1, 1.2, 2.3]
     disc, heading, carrot, active, *rollout = painter.rods(trace)
+    np.testing.assert_allclose(disc[:, :2], [[1.0, 2.0]] * 2)
     np.testing.assert_allclose(heading[1, :2], [1.0, 2.2], atol=1e-15)
     np.testing.assert_allclose(carrot[:, :2], [[1.5, 2.5]] * 2)
     assert active[1, 2] - active[0, 2] == pytest.approx(0.3)  # full height when acting
