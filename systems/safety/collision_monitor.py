@@ -22,6 +22,8 @@ court-circuite tout"; zone de sécurité lidar.
 from __future__ import annotations
 
 import enum
+import functools
+import math
 import numbers
 from dataclasses import dataclass
 
@@ -43,6 +45,9 @@ ACTIONS = ("stop", "slowdown", "approach", "limit")
 _REFINE_ROUNDS = 5  # approach: each round splits the bracketing interval in 16
 _REFINE_SPLIT = 16
 _NO_VERTICES = np.zeros((0, 2))  # the polygon argument of a disc zone
+_FRACTIONS = np.arange(1, _REFINE_SPLIT) / _REFINE_SPLIT  # the refinement's split points
+_FRACTIONS.setflags(write=False)
+_SINC_EPS = np.finfo(float).eps  # what np.sinc puts in place of a zero argument
 
 
 class MonitorStatus(enum.IntEnum):
@@ -339,19 +344,29 @@ class _Scene:
         return float((np.hypot(*(self.bounds[:, :2] - xy).T) - self.bounds[:, 2]).min())
 
 
-def _hits(zone: Zone, scene: _Scene, poses) -> np.ndarray:
-    """(B, K) bool: does the zone at each pose (B, 3) touch each obstacle of the scene?"""
-    poses = np.ascontiguousarray(np.asarray(poses, float).reshape(-1, 3))
-    out = np.empty((len(poses), scene.count), np.bool_)
+def _kernel_shape(zone: Zone) -> tuple:
+    """The zone as :func:`_hits_kernel` takes it: (radius, polygon Z, reach)."""
     if zone.is_circle:
-        radius, Z = zone.shape, _NO_VERTICES
-    else:
-        radius, Z = 0.0, zone.shape
+        return zone.shape, _NO_VERTICES, zone.reach
+    return 0.0, zone.shape, zone.reach
+
+
+def _hits_at(shape: tuple, scene: _Scene, poses: np.ndarray) -> np.ndarray:
+    """:func:`_hits` for a zone's :func:`_kernel_shape` and C-contiguous float poses
+    (B, 3)."""
+    radius, Z, reach = shape
+    out = np.empty((poses.shape[0], len(scene.bounds)), np.bool_)
     _hits_kernel(
-        radius, Z, zone.reach, scene.circles, scene.edges, scene.offsets, scene.segments,
+        radius, Z, reach, scene.circles, scene.edges, scene.offsets, scene.segments,
         scene.bounds, poses, out,
     )  # fmt: skip
     return out
+
+
+def _hits(zone: Zone, scene: _Scene, poses) -> np.ndarray:
+    """(B, K) bool: does the zone at each pose (B, 3) touch each obstacle of the scene?"""
+    poses = np.ascontiguousarray(np.asarray(poses, float).reshape(-1, 3))
+    return _hits_at(_kernel_shape(zone), scene, poses)
 
 
 def zone_intersects(shape, obstacles: Obstacles) -> np.ndarray:
@@ -380,35 +395,60 @@ def poses_along(pose, command, times) -> np.ndarray:
         \begin{pmatrix}\cos(\theta_0 + \omega t/2)\\ \sin(\theta_0 + \omega t/2)\end{pmatrix}
     """
     x, y, theta = (float(p) for p in pose)
-    v, w = float(command[0]), float(command[1])
-    t = np.asarray(times, float)
+    return _poses(x, y, theta, float(command[0]), float(command[1]), np.asarray(times, float))
+
+
+def _poses(x: float, y: float, theta: float, v: float, w: float, t: np.ndarray) -> np.ndarray:
+    """:func:`poses_along` of floats and a 1-D float array ``t``: C-contiguous (len(t), 3)."""
     half = 0.5 * w * t
-    chord = v * t * np.sinc(half / np.pi)
-    heading = theta + half
-    return np.column_stack(
-        [x + chord * np.cos(heading), y + chord * np.sin(heading), theta + w * t]
-    )
+    arg = np.pi * (half / np.pi)  # np.sinc(half / π), inlined
+    arg = np.where(arg, arg, _SINC_EPS)
+    sinc = np.sin(arg)
+    sinc /= arg
+    chord = v * t
+    chord *= sinc
+    half += theta  # the heading θ + ωt/2
+    out = np.empty((t.shape[0], 3))
+    x_, y_, theta_ = out[:, 0], out[:, 1], out[:, 2]
+    np.cos(half, out=x_)
+    x_ *= chord  # chord·cos(heading), then + x: the products and sums of poses_along
+    x_ += x
+    np.sin(half, out=y_)
+    y_ *= chord
+    y_ += y
+    np.multiply(w, t, out=theta_)
+    theta_ += theta
+    return out
 
 
-def _time_to_collision(zone: Zone, scene: _Scene, pose, command) -> float:
-    horizon, step = zone.time_before_collision, zone.simulation_time_step
+@functools.lru_cache(maxsize=64)
+def _check_times(horizon: float, step: float) -> np.ndarray:
+    """The approach check's times: every ``step`` up to ``horizon``, and the horizon."""
     n = int(np.floor(horizon / step + 1e-9))
     times = step * np.arange(n + 1)
     if times[-1] < horizon * (1 - 1e-12):
         times = np.append(times, horizon)
-    hit = _hits(zone, scene, poses_along(pose, command, times)).any(axis=1)
-    if not hit.any():
-        return np.inf
+    times.setflags(write=False)
+    return times
+
+
+def _time_to_collision(zone: Zone, scene: _Scene, pose, command, shape=None) -> float:
+    times = _check_times(zone.time_before_collision, zone.simulation_time_step)
+    shape = _kernel_shape(zone) if shape is None else shape
+    x, y, theta = (float(p) for p in pose)
+    v, w = float(command[0]), float(command[1])
+    hit = _hits_at(shape, scene, _poses(x, y, theta, v, w, times)).any(axis=1)
     k = int(np.argmax(hit))
+    if not hit[k]:  # no contact (argmax of all False is 0)
+        return np.inf
     if k == 0:
         return 0.0
     lo, hi = times[k - 1], times[k]
-    fractions = np.arange(1, _REFINE_SPLIT) / _REFINE_SPLIT
     for _ in range(_REFINE_ROUNDS):
-        ts = lo + (hi - lo) * fractions
-        inner = _hits(zone, scene, poses_along(pose, command, ts)).any(axis=1)
-        if inner.any():
-            j = int(np.argmax(inner))
+        ts = lo + (hi - lo) * _FRACTIONS
+        inner = _hits_at(shape, scene, _poses(x, y, theta, v, w, ts)).any(axis=1)
+        j = int(np.argmax(inner))
+        if inner[j]:
             hi = ts[j]
             lo = ts[j - 1] if j > 0 else lo
         else:
@@ -535,6 +575,11 @@ class CollisionMonitor(LeafSystem):
         self._order = [k for k, z in enumerate(zones) if z.action == "stop"] + [
             k for k, z in enumerate(zones) if z.action != "stop"
         ]
+        # Per zone, in that order: (index, zone, action, reach, kernel shape).
+        self._checks = tuple(
+            (k, zones[k], zones[k].action, zones[k].reach, _kernel_shape(zones[k]))
+            for k in self._order
+        )
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._command = self.DeclareVectorInputPort("command", 2)
         self._moving = (
@@ -563,33 +608,42 @@ class CollisionMonitor(LeafSystem):
         pose = np.asarray(pose, float).reshape(3)
         command = np.asarray(command, float).reshape(2)
         rows = None if moving is None else np.asarray(moving, float).ravel()
-        finite = np.all(np.isfinite(pose)) and np.all(np.isfinite(command))
-        if not finite or (rows is not None and not np.all(np.isfinite(rows))):
+        x, y, theta = pose.tolist()
+        v, w = command.tolist()
+        finite = (
+            math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(theta)
+            and math.isfinite(v)
+            and math.isfinite(w)
+        )
+        if not finite or (rows is not None and not np.isfinite(rows).all()):
             return np.zeros(2), MonitorStatus.INVALID_INPUT, -1
         scene = self._scene
         if rows is not None and rows.size:
             scene = scene.with_circles(moving_circles(rows)[0])
         best, acting = 1.0, -1
         clearance = scene.clearance(pose[:2])  # a lower bound on every obstacle's distance
-        for k in self._order:
-            zone = self.zones[k]
-            reach = zone.reach
-            if zone.action == "approach":  # the footprint travels |v|·t in t
-                reach += abs(command[0]) * zone.time_before_collision
+        at_pose = None
+        for k, zone, action, reach, shape in self._checks:
+            if action == "approach":  # the footprint travels |v|·t in t
+                reach += abs(v) * zone.time_before_collision
             if clearance > reach:
                 continue
-            if zone.action == "approach":
-                t_c = _time_to_collision(zone, scene, pose, command)
-                if not np.isfinite(t_c):
+            if action == "approach":
+                t_c = _time_to_collision(zone, scene, pose, command, shape)
+                if not math.isfinite(t_c):
                     continue
                 ratio = min(1.0, t_c / zone.time_before_collision)
             else:
-                if not _hits(zone, scene, pose).any():
+                if at_pose is None:
+                    at_pose = np.array([[x, y, theta]])
+                if not _hits_at(shape, scene, at_pose).any():
                     continue
                 ratio = zone.ratio(command)
             if ratio < best:  # strict: ties keep the zone listed first
                 best, acting = ratio, k
-            if zone.action == "stop":  # triggered (ratio 0): nothing is more restrictive
+            if action == "stop":  # triggered (ratio 0): nothing is more restrictive
                 break
         if acting < 0:
             return command.copy(), MonitorStatus.CLEAR, -1

@@ -435,17 +435,33 @@ class MovingObstacleSource(LeafSystem):
             raise ValueError("appear and vanish times must not be NaN")
         if np.any(self.vanish < self.appear):
             raise ValueError("each vanish time must be >= its appear time")
+        # Per circle as floats, for _values: (x, y, r, vx, vy, appear, vanish).
+        self._floats = tuple(
+            zip(
+                *self.circles.T.tolist(),
+                *self.velocities.T.tolist(),
+                self.appear.tolist(),
+                self.vanish.tolist(),
+                strict=True,
+            )
+        )
         self.DeclareVectorOutputPort("obstacles", k * MOVING_SIZE, self._calc)
+
+    def _values(self, t: float) -> list:
+        """The output at time ``t`` [s], flat: the arithmetic of the rows
+        ``(x + vx t, y + vy t, r, vx, vy)`` on floats, zeros when absent."""
+        t = float(t)
+        values = []
+        for x, y, r, vx, vy, appear, vanish in self._floats:
+            if appear <= t and t < vanish:
+                values += (x + vx * t, y + vy * t, r, vx, vy)
+            else:
+                values += (0.0, 0.0, 0.0, 0.0, 0.0)
+        return values
 
     def at(self, t: float) -> np.ndarray:
         """The output at time ``t`` [s], (k, 5)."""
-        rows = np.zeros((len(self.circles), MOVING_SIZE))
-        present = (self.appear <= t) & (t < self.vanish)
-        rows[:, :2] = self.circles[:, :2] + self.velocities * t
-        rows[:, 2] = self.circles[:, 2]
-        rows[:, 3:] = self.velocities
-        rows[~present] = 0.0
-        return rows
+        return np.array(self._values(t), float).reshape(len(self.circles), MOVING_SIZE)
 
     def _calc(self, context, output):
-        output.SetFromVector(self.at(context.get_time()).ravel())
+        output.SetFromVector(self._values(context.get_time()))

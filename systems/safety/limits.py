@@ -13,6 +13,7 @@ avant les moteurs — velocity_smoother, rampe de PWM.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,14 +152,10 @@ class VelocitySmootherConfig:
             raise TypeError(
                 f"scale_velocities must be a bool; found {type(self.scale_velocities).__name__}"
             )
-        # Arrays for smooth_step (not fields): lower, upper, accel band rate, decel rate.
-        arrays = (
-            np.array(self.min_velocity),
-            np.array(self.max_velocity),
-            np.array(self.max_accel),
-            -np.array(self.max_decel),
-        )
-        object.__setattr__(self, "_arrays", arrays)
+        # For smooth_step (not fields): lower, upper, accel band rate, decel rate per axis.
+        limits = (self.min_velocity, self.max_velocity, self.max_accel, self.max_decel)
+        lists = tuple([float(v) for v in axis] for axis in limits)
+        object.__setattr__(self, "_lists", (*lists[:3], [-v for v in lists[3]]))
 
     @property
     def size(self) -> int:
@@ -185,24 +182,31 @@ def smooth_step(current, target, config: VelocitySmootherConfig, period: float):
     (``a`` = max_accel, ``d`` = max_decel, T = ``period``). A step that crosses zero is
     limited by the deceleration for the whole period (Nav2's rule). Returns
     ``(u, limited)``: ``limited`` is True when a bound or the rate limit changed the
-    command.
+    command. ``current`` and ``target`` are finite.
     """
-    lower, upper, accel, decel = config._arrays
-    current = np.asarray(current, float)
-    target = np.asarray(target, float)
-    clamped = np.minimum(np.maximum(target, lower), upper)
-    delta = clamped - current
-    accelerating = (np.abs(clamped) >= np.abs(current)) & (clamped * current >= 0.0)
-    band = np.where(accelerating, accel, decel) * period
+    lower, upper, accel, decel = config._lists
+    current = np.asarray(current, float).ravel().tolist()
+    target = np.asarray(target, float).ravel().tolist()
+    # On floats, axis by axis (a step costs a few µs, not a chain of numpy calls).
+    clamped, delta, band = [], [], []
+    for t, c, lo, hi, a, d in zip(target, current, lower, upper, accel, decel, strict=True):
+        u = t if t > lo else lo  # np.minimum(np.maximum(t, lo), hi), signed zeros too
+        u = u if u < hi else hi
+        clamped.append(u)
+        delta.append(u - c)
+        band.append((a if (abs(u) >= abs(c) and u * c >= 0.0) else d) * period)
     eta = 1.0
     if config.scale_velocities:
-        over = np.abs(delta) > band
-        if over.any():
-            eta = float((band[over] / np.abs(delta[over])).min())
-    step = np.minimum(np.maximum(eta * delta, -band), band)
-    out = current + step
-    limited = bool((clamped != target).any() or (step != delta).any())
-    return out, limited
+        ratios = [b / abs(e) for e, b in zip(delta, band, strict=True) if abs(e) > b]
+        eta = min(ratios, default=1.0)
+    out, limited = [], False
+    for t, u, c, e, b in zip(target, clamped, current, delta, band, strict=True):
+        step = eta * e
+        step = step if step > -b else -b
+        step = step if step < b else b
+        out.append(c + step)
+        limited = limited or u != t or step != e
+    return np.array(out), limited
 
 
 class VelocitySmoother(LeafSystem):
@@ -283,6 +287,8 @@ class VelocitySmoother(LeafSystem):
         self.period = check_positive("period", period)
         n = config.size
         self._deadband = np.array(config.deadband_velocity)
+        self._deadband_list = list(config.deadband_velocity)
+        self._zeros = [0.0] * n
         self._command = self.DeclareVectorInputPort("command", n)
         self._stamp = self.DeclareVectorInputPort("stamp", 1)
         self._velocity = self.DeclareVectorInputPort("velocity", n)
@@ -295,31 +301,32 @@ class VelocitySmoother(LeafSystem):
 
     def _update(self, context, state):
         config = self.config
-        command = self._command.Eval(context)
-        last = context.get_discrete_state(self._current).get_value()
+        command = self._command.Eval(context).tolist()
+        last = context.get_discrete_state(self._current).get_value().tolist()
         current = last
         status = SmootherStatus.OK
-        valid = bool(np.all(np.isfinite(command)))
+        valid = all(map(math.isfinite, command))
         if config.feedback == "CLOSED_LOOP":
             measured = self._velocity.Eval(context) if self._velocity.HasValue(context) else None
-            if measured is None or not np.all(np.isfinite(measured)):
+            if measured is None or not all(map(math.isfinite, measured.tolist())):
                 valid = False  # decelerate from the last output
             else:
-                current = measured
+                current = measured.tolist()
         if not valid:
-            target, status = np.zeros_like(last), SmootherStatus.INVALID_INPUT
+            target, status = self._zeros, SmootherStatus.INVALID_INPUT
             current = last
         elif self._stamp.HasValue(context):
             age = context.get_time() - self._stamp.Eval(context)[0]
             if not age <= config.velocity_timeout:  # NaN stamp: never received
-                target, status = np.zeros_like(last), SmootherStatus.TIMEOUT
+                target, status = self._zeros, SmootherStatus.TIMEOUT
             else:
                 target = command
         else:
             target = command
         out, limited = smooth_step(current, target, config, self.period)
-        sent = np.where(np.abs(out) < self._deadband, 0.0, out)
-        if status == SmootherStatus.OK and (limited or np.any(sent != out)):
+        out = out.tolist()
+        sent = [0.0 if abs(u) < b else u for u, b in zip(out, self._deadband_list, strict=True)]
+        if status == SmootherStatus.OK and (limited or sent != out):
             status = SmootherStatus.LIMITED
         state.get_mutable_discrete_state(self._current).set_value(out)
         state.get_mutable_discrete_state(self._output).set_value(sent)

@@ -15,6 +15,7 @@ de /cmd_vel depuis 200 ms.
 from __future__ import annotations
 
 import enum
+import math
 import numbers
 
 import numpy as np
@@ -41,11 +42,18 @@ def _size(value) -> int:
 def brake(command, decel, period: float) -> np.ndarray:
     r"""One braking step: each axis moves towards zero by ``decel_i · period`` and stops
     there, :math:`u_i \leftarrow \mathrm{sign}(u_i)\max(|u_i| - d_i T, 0)`; ``decel``
-    ``None`` gives zero at once."""
-    command = np.asarray(command, float)
+    ``None`` gives zero at once (NaN stays NaN). Computed on floats: a step costs a few
+    microseconds, not the tens of a numpy call chain on a 2-vector."""
+    command = np.asarray(command, float).ravel().tolist()
     if decel is None:
-        return np.zeros_like(command)
-    return np.sign(command) * np.maximum(np.abs(command) - np.asarray(decel) * period, 0.0)
+        return np.zeros(len(command))
+    steps = (np.broadcast_to(np.asarray(decel, float), (len(command),)) * period).tolist()
+    out = []
+    for u, step in zip(command, steps, strict=True):
+        sign = 1.0 if u > 0.0 else (-1.0 if u < 0.0 else (0.0 if u == 0.0 else math.nan))
+        magnitude = abs(u) - step
+        out.append(sign * (magnitude if magnitude > 0.0 else 0.0))
+    return np.array(out)
 
 
 class CommandWatchdog(LeafSystem):
@@ -155,6 +163,7 @@ class CommandWatchdog(LeafSystem):
         ):
             raise ValueError(f"recover_count must be a positive integer; found {recover_count!r}")
         self.recover_count = int(recover_count)
+        self._zeros = [0.0] * self.size
         self._command = self.DeclareVectorInputPort("command", self.size)
         self._stamp = self.DeclareVectorInputPort("stamp", 1)
         self._output = self.DeclareDiscreteState(self.size)
@@ -171,10 +180,9 @@ class CommandWatchdog(LeafSystem):
         now = context.get_time()
         stamp = float(self._stamp.Eval(context)[0])
         previous = WatchdogStatus(round(context.get_discrete_state(self._status).GetAtIndex(0)))
-        count, last_stamp = context.get_discrete_state(self._memory).get_value()
-        output = context.get_discrete_state(self._output).get_value()
-        received = np.isfinite(last_stamp)
-        fresh = np.isfinite(stamp) and now - stamp <= self.timeout
+        count, last_stamp = context.get_discrete_state(self._memory).get_value().tolist()
+        received = math.isfinite(last_stamp)
+        fresh = math.isfinite(stamp) and now - stamp <= self.timeout
         command = None
         if not fresh:
             status = WatchdogStatus.STALE if received else WatchdogStatus.NEVER_RECEIVED
@@ -183,7 +191,7 @@ class CommandWatchdog(LeafSystem):
             command = self._command.Eval(context)
             newer = not received or stamp > last_stamp
             last_stamp = stamp
-            if not np.all(np.isfinite(command)):
+            if not all(map(math.isfinite, command.tolist())):
                 status, count, command = WatchdogStatus.INVALID_INPUT, 0.0, None
             elif previous == WatchdogStatus.OK:
                 status = WatchdogStatus.OK
@@ -194,10 +202,11 @@ class CommandWatchdog(LeafSystem):
                 else:
                     status, command = previous, None
         if status == WatchdogStatus.OK:
-            out = np.array(command, float)
+            out = command  # set_value copies it
         elif status == WatchdogStatus.NEVER_RECEIVED:
-            out = np.zeros(self.size)
+            out = self._zeros
         else:
+            output = context.get_discrete_state(self._output).get_value()
             out = brake(output, self.decel, self.period)
         state.get_mutable_discrete_state(self._output).set_value(out)
         state.get_mutable_discrete_state(self._status).set_value([float(status)])
