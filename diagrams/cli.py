@@ -126,7 +126,12 @@ def _parser():
         p.add_argument("name")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
         p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-        p.add_argument("--out", metavar="DIR", help="write report.html and result.json there")
+        p.add_argument(
+            "--out",
+            metavar="DIR",
+            help="write report.html and result.json there (with arrays.npz, the logs, and "
+            "replay.html, the Meshcat replay, where the scenario has them)",
+        )
         if name in ("run", "plan"):
             p.add_argument(
                 "--meshcat", action="store_true", help="serve Meshcat live (prints the URL)"

@@ -379,6 +379,8 @@ class Navigation:
         if self.cbf is not None:
             ports["cbf_status"] = self.cbf.GetOutputPort("status")
             ports["safe"] = self.cbf.GetOutputPort("safe_command")
+        ports["smoothed"] = self.smoother.GetOutputPort("command")
+        ports["watchdog"] = self.watchdog.GetOutputPort("command")
         if self.monitor is not None:
             ports["monitor_status"] = self.monitor.GetOutputPort("status")
         self.loggers = {
@@ -668,8 +670,14 @@ def navigation_figures(world: NavWorld, config, logs, clearance) -> dict:
         ax_map.add_patch(plt.Circle((cx, cy), r, color="m", alpha=0.4))
         ax_map.annotate(f"t ≥ {t0:.1f} s", (cx, cy), fontsize=7)
     ax_map.plot(*logs["initial_path"].T, "--", color="tab:red", label="plan")
-    if logs["replans"][-1, 0] > 0:
-        ax_map.plot(*logs["final_path"].T, "--", color="tab:purple", label="last replan")
+    for k, (start, path) in enumerate(logs["paths"][1:], start=1):
+        ax_map.plot(
+            *path.T,
+            "--",
+            color="tab:purple",
+            alpha=0.4 + 0.6 * k / (len(logs["paths"]) - 1),
+            label=f"replan {k} (t = {start:.1f} s)",
+        )
     pose = logs["pose"]
     ax_map.plot(pose[:, 0], pose[:, 1], color="tab:blue", label="robot")
     if "cbf_status" in logs:
@@ -700,8 +708,8 @@ def replay_navigation(session, world: NavWorld, config, logs):
     grid = world.grid
     paint_occupancy(meshcat, grid.occupied, grid.resolution, grid.origin)
     paint_path(meshcat, logs["initial_path"], name="plan")
-    if logs["replans"][-1, 0] > 0:
-        paint_path(meshcat, logs["final_path"], name="replan", rgba=PURPLE)
+    for k, (_, path) in enumerate(logs["paths"][1:], start=1):  # every replan
+        paint_path(meshcat, path, name=f"replan/{k}", rgba=PURPLE)
     circles, velocities, appear = world.dynamic_circles()
     paint_obstacles(meshcat, circles, name="dynamic")
     t = logs["t"]
@@ -744,14 +752,17 @@ def navigation_result(world: NavWorld, config: NavigationConfig, logs, session) 
     figures = navigation_figures(world, config, logs, clearance)
     if session.meshcat is not None:
         replay_navigation(session, world, config, logs)
-    arrays = {
-        "t": logs["t"],
-        "pose": logs["pose"],
-        "command": logs["command"],
-        "follower_command": logs["nominal"],
-        "clearance": clearance,
-        "initial_path": logs["initial_path"],
-        "final_path": logs["final_path"],
-    }
+    # Every stage's command (v, ω); every path the replanner published, as rows (index,
+    # x, y) with their publication times.
+    stages = {"follower_command": "nominal", "filter_command": "safe"}
+    stages |= {"smoother_command": "smoothed", "watchdog_command": "watchdog"}
+    arrays = {"t": logs["t"], "pose": logs["pose"], "command": logs["command"]}
+    arrays |= {key: logs[name] for key, name in stages.items() if name in logs}
+    arrays |= {"clearance": clearance, "initial_path": logs["initial_path"]}
+    arrays["final_path"] = logs["final_path"]
+    arrays["path_times"] = np.array([start for start, _ in logs["paths"]])
+    arrays["paths"] = np.vstack(
+        [np.column_stack([np.full(len(p), k), p]) for k, (_, p) in enumerate(logs["paths"])]
+    )
     data = {"world": world.as_json(), "robot_radius_m": config.robot_radius}
     return ScenarioResult(metrics, figures, data, arrays)

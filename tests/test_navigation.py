@@ -86,6 +86,12 @@ def test_replanning_around_obstacles_the_map_lacks():
         result.data["world"], result.arrays["t"], result.arrays["pose"][:, :2], 0.15
     )
     assert clearance.min() > 0.0
+    # Every published path is saved with its time; the last one is the final path.
+    paths, times = result.arrays["paths"], result.arrays["path_times"]
+    assert times[0] == 0.0 and len(times) == m["replans"] + 1 and np.all(np.diff(times) > 0)
+    np.testing.assert_array_equal(
+        paths[paths[:, 0] == len(times) - 1, 1:], result.arrays["final_path"]
+    )
     # The last path avoids both unknown circles by the inflation radius (cells: 1/2 cell).
     final = result.arrays["final_path"]
     for x, y, r in result.data["world"]["dynamic_circles"]:

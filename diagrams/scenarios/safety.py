@@ -124,7 +124,7 @@ class GoToGoal(LeafSystem):
     axes. Behind a filter on a look-ahead point l (QP weights diag(1, w)), the robot
     stops for good where the nominal's turn back to the goal balances the filter's turn
     away: on an obstacle's boundary with v = 0 and
-    :math:`\omega_{nom}/v_{nom} = (l/w)	anarphi`, φ the angle between the heading and
+    :math:`\omega_{nom}/v_{nom} = (l/w)\tan\varphi`, φ the angle between the heading and
     the obstacle's normal. A stiff heading gain finds these equilibria (k = 4 stops at
     the first circle of ``cbf-crossing``, which reports it as ``deadlock``).
 
@@ -446,7 +446,7 @@ def _replay(session, world: NavWorld, t, pose, point, activity, plan):
         "lookahead": point,
         "cbf_status": np.asarray(activity, float).reshape(-1, 1),
         "initial_path": np.asarray(plan, float),
-        "replans": np.zeros((len(t), 1)),
+        "paths": ((0.0, np.asarray(plan, float)),),  # no replanning
     }
     replay_navigation(session, world, SimpleNamespace(robot_radius=ROBOT_RADIUS), logs)
 

@@ -57,7 +57,8 @@ def brake(command, decel, period: float) -> np.ndarray:
 
 
 class CommandWatchdog(LeafSystem):
-    r"""Brake when the command stream stops: the command chien de garde.
+    r"""Brake when the command stream stops: the command watchdog (the course's "chien de
+    garde de commande").
 
     .. pydrake_system::
 
