@@ -612,6 +612,22 @@ def replay_poses(session, trajectory, bounds, *, path_xy=None, radius=0.15, obst
     session.simulate(diagram, diagram.CreateDefaultContext(), duration, label="replay", steps=10)
 
 
+def longest_stall(t, nominal_v, v, *, moving=0.05, still=1e-3) -> float:
+    """The longest time [s] the follower asked to move (|v_nom| > ``moving`` [m/s]) while
+    the plant got no speed (|v| < ``still``): a safety layer holding the robot (a CBF-QP
+    equilibrium in front of an obstacle, a monitor's stop zone) that no status names."""
+    stalled = (np.abs(nominal_v) > moving) & (np.abs(v) < still)
+    longest, start = 0.0, None
+    for k, flag in enumerate(stalled):
+        if flag and start is None:
+            start = t[k]
+        elif not flag and start is not None:
+            longest, start = max(longest, t[k] - start), None
+    if start is not None:
+        longest = max(longest, t[-1] - start)
+    return float(longest)
+
+
 def filter_acting(status) -> np.ndarray:
     """Where the CBF filter changed the command: its ``status`` ACTIVE or RELAXED."""
     return np.isin(status, (CbfStatus.ACTIVE, CbfStatus.RELAXED))
@@ -644,6 +660,7 @@ def navigation_metrics(world: NavWorld, config: NavigationConfig, logs) -> dict:
         if "cbf_status" in logs
         else 0.0,
         "replans": int(logs["replans"][-1, 0]),
+        "stalled_s": longest_stall(t, logs["nominal"][:, 0], logs["command"][:, 0]),
     }
     if "monitor_status" in logs:
         metrics["monitor_active_fraction"] = float(np.mean(logs["monitor_status"][:, 0] != 0))

@@ -11,7 +11,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Integrator
 
 from modelfirst.diagrams.cli import main
-from modelfirst.diagrams.navigation import NavWorld, clearances, collisions
+from modelfirst.diagrams.navigation import NavWorld, clearances, collisions, longest_stall
 from modelfirst.diagrams.registry import get_scenario
 from modelfirst.diagrams.worlds import grid20_map
 from modelfirst.systems.safety import Obstacles
@@ -67,6 +67,7 @@ def test_exercise_3_reaches_the_goal_without_touching_anything(nav_grid_20):
     assert 0.0 < m["filter_active_fraction"] < 0.3
     assert m["input_faults"] == 0 if "input_faults" in m else True
     assert m["duration_s"] == pytest.approx(arrays["t"][-1], abs=0.6)  # stopped at the goal
+    assert m["stalled_s"] < 0.5  # never held still for long by a safety layer
 
 
 def test_the_wheels_follow_the_stack_and_the_limits_hold(nav_grid_20):
@@ -137,6 +138,15 @@ def test_clearance_and_collisions_against_shapely():
     np.testing.assert_allclose(ours, oracle, atol=1e-6)
     assert collisions([1.0, -1.0, -1.0, 0.5, -0.1, 0.2]) == 2
     assert collisions([-1.0, 1.0]) == 1
+
+
+def test_a_stall_is_the_longest_run_of_asked_but_not_given_speed():
+    t = np.arange(10) * 0.5
+    nominal = np.array([0.3] * 8 + [0.0, 0.3])
+    given = np.array([0.3, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    # Stalls on [0.5, 1.5) and [2.0, 4.0) (asked 0 at 4.0 s), and from 4.5 s to the end.
+    assert longest_stall(t, nominal, given) == pytest.approx(2.0)
+    assert longest_stall(t, nominal, nominal) == 0.0
 
 
 def test_a_simulation_stops_where_until_says():
