@@ -123,8 +123,7 @@ class NavWorld:
 def plan_path(grid: OccupancyGrid, start, goal, *, corner_radius: float, sample: float):
     """A* on ``grid`` (already inflated), string pulling and arcs of ``corner_radius`` [m],
     sampled every ``sample`` [m]: the points (N, 2), or None when the goal is unreachable."""
-    planner = GridReplanner(grid, start, goal)
-    return _smoothed(planner, corner_radius, sample), planner
+    return _smoothed(GridReplanner(grid, start, goal), corner_radius, sample)
 
 
 def _smoothed(planner: GridReplanner, corner_radius: float, sample: float):
@@ -179,7 +178,7 @@ class Replanner(LeafSystem):
         self.corner_radius = check_positive("corner_radius", corner_radius)
         self.sensor_range = check_positive("sensor_range", sensor_range)
         self.sample = check_positive("sample", sample)
-        path, _ = plan_path(self.inflated, start, goal, corner_radius=corner_radius, sample=sample)
+        path = plan_path(self.inflated, start, goal, corner_radius=corner_radius, sample=sample)
         if path is None:
             raise ValueError(f"no path from {tuple(start)} to {self.goal} on the inflated map")
         self.initial_path = path
@@ -238,7 +237,6 @@ class Replanner(LeafSystem):
             if len(cells) == 0:
                 return
             planner = GridReplanner(self.inflated, self._free_start(self.inflated, pose), self.goal)
-            planner.searches = 0
         grid = planner.grid
         new = cells[~grid.occupied[cells[:, 0], cells[:, 1]]] if len(cells) else cells
         if len(new) == 0:
@@ -325,14 +323,14 @@ class NavigationConfig:
         check_positive("replan_period", self.replan_period)
 
 
+GOAL_STATUS = {"pursuit": PursuitStatus.GOAL_REACHED, "dwa": DwaStatus.GOAL_REACHED}
+"""The follower's ``status`` at its goal, by ``NavigationConfig.controller``."""
+
+
 def goal_status(follower) -> int:
     """The ``status`` value by which ``follower`` (pure pursuit or the dynamic window) says
     it reached its goal."""
-    return (
-        DwaStatus.GOAL_REACHED
-        if isinstance(follower, DynamicWindow)
-        else PursuitStatus.GOAL_REACHED
-    )
+    return GOAL_STATUS["dwa" if isinstance(follower, DynamicWindow) else "pursuit"]
 
 
 def arrived(follower, root_context) -> bool:
@@ -639,8 +637,7 @@ def navigation_metrics(world: NavWorld, config: NavigationConfig, logs) -> dict:
     t, pose = logs["t"], logs["pose"]
     clearance = clearances(world, t, pose[:, :2], config.robot_radius)
     distance = np.hypot(*(pose[:, :2] - world.goal).T)
-    done = DwaStatus.GOAL_REACHED if config.controller == "dwa" else PursuitStatus.GOAL_REACHED
-    at_goal = np.flatnonzero(logs["follower_status"][:, 0] == done)
+    at_goal = np.flatnonzero(logs["follower_status"][:, 0] == GOAL_STATUS[config.controller])
     reached = bool(len(at_goal)) and distance[-1] <= GOAL_TOLERANCE
     moving = t <= (t[at_goal[0]] if reached else t[-1])
     # The cross-track error to the path in force: each path from its publication on.

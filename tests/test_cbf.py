@@ -519,7 +519,7 @@ def test_unicycle_yields_to_a_moving_obstacle_crossing_its_way():
         period=None,
         t_final=12.0,
         obstacles=None,
-        moving=MovingObstacleSource([(2.0, -2.0, 0.3)], [(0.0, 0.5)]),
+        moving=source,
         config=CbfConfig(alpha=2.0, weights=(1.0, 0.05)),
     )
     X, t = log["state"], log["t"]

@@ -65,7 +65,6 @@ def test_exercise_3_reaches_the_goal_without_touching_anything(nav_grid_20):
     # filter acted (the plan's corners come closer than its look-ahead point allows).
     assert m["max_cross_track_error_m"] < 0.06
     assert 0.0 < m["filter_active_fraction"] < 0.3
-    assert m["input_faults"] == 0 if "input_faults" in m else True
     assert m["duration_s"] == pytest.approx(arrays["t"][-1], abs=0.6)  # stopped at the goal
     assert m["stalled_s"] < 0.5  # never held still for long by a safety layer
 

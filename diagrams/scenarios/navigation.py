@@ -232,7 +232,7 @@ def dwa_corridor(p, session):
     # The global plan (A* on the inflated map, smoothed) gives the window its local target
     # and its path-alignment term: alone, the goal's heading term leads into the clutter.
     inflated = world.grid.inflate(p.robot_radius + 0.05)  # walls included
-    path, _ = plan_path(inflated, world.start[:2], world.goal, corner_radius=0.3, sample=0.05)
+    path = plan_path(inflated, world.start[:2], world.goal, corner_radius=0.3, sample=0.05)
     follower = DynamicWindow(config, path=path, obstacles=world.obstacles, period=1 / 16)
     logs = follow(MakeCascadedDiffDrive(), follower, world.start, p, session)
     t, pose, command = logs["t"], logs["pose"], logs["command"]

@@ -71,6 +71,10 @@ class Obstacles:
         object.__setattr__(self, "circles", circles)
         object.__setattr__(self, "polygons", polygons)
         object.__setattr__(self, "segments", segments)
+        edges = [np.stack([p, np.roll(p, -1, axis=0)], axis=1) for p in polygons]
+        offsets = np.cumsum([0] + [len(p) for p in polygons]).astype(np.int64)
+        all_edges = np.concatenate(edges) if edges else np.zeros((0, 2, 2))
+        object.__setattr__(self, "_packed", (circles, all_edges, offsets, segments))
 
     @property
     def count(self) -> int:
@@ -79,11 +83,9 @@ class Obstacles:
 
     def packed(self):
         """Flat arrays for compiled kernels: circles, edges (e, 2, 2), polygon offsets
-        (polygon k owns edges ``offsets[k]:offsets[k + 1]``), segments."""
-        edges = [np.stack([p, np.roll(p, -1, axis=0)], axis=1) for p in self.polygons]
-        offsets = np.cumsum([0] + [len(p) for p in self.polygons]).astype(np.int64)
-        all_edges = np.concatenate(edges) if edges else np.zeros((0, 2, 2))
-        return self.circles, all_edges, offsets, self.segments
+        (polygon k owns edges ``offsets[k]:offsets[k + 1]``), segments; built once, at
+        construction (a local planner asks for them every step)."""
+        return self._packed
 
 
 # --- compiled scalar primitives (numba; one home for every kernel that needs them) ------
