@@ -11,7 +11,9 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from pydrake.symbolic import MakeVectorVariable
@@ -105,6 +107,8 @@ def bench_plants(session: Session) -> dict:
     x0 = np.array([0.0, 0.5, 0.0, 0.0])
     rate_python = _simulation_rate(plant, x0)
     rate_symbolic = _simulation_rate(symbolic, x0)
+    session.progress(0.8, "bench plants")
+    cascade = _cascade_rates()
     session.progress(1.0, "bench plants")
     rows = [
         {
@@ -123,8 +127,97 @@ def bench_plants(session: Session) -> dict:
             "baseline_sim_s_per_s": rate_symbolic,
             "ratio": rate_python / rate_symbolic,
         },
+        {
+            "case": "differential drive, wheel-speed PI at 1/1024 s on DC motors, "
+            "command held every 1/64 s",
+            "ours": "CascadedDiffDrive (one event per command, the inner loop compiled)",
+            "ours_sim_s_per_s": cascade[0],
+            "baseline": "the same loop in Drake's C++ primitives (ZOH, LinearSystem PI, "
+            "Saturation, LinearSystem motors, SymbolicVectorSystem kinematics; RK3 at 1e-6)",
+            "baseline_sim_s_per_s": cascade[1],
+            "speedup": cascade[0] / cascade[1],
+            "max_pose_difference_m": cascade[2],
+        },
     ]
     return {"benchmark": "plants", "rows": rows}
+
+
+def _cpp_cascade(robot, motor, kp=4.9, ki=90.0, voltage_max=12.0, period=1.0 / 1024.0):
+    """The baseline of :class:`CascadedDiffDrive`: its loop built from Drake's C++ blocks
+    (``command`` in, ``pose`` out)."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import (
+        LinearSystem,
+        MatrixGain,
+        Multiplexer,
+        Saturation,
+        ZeroOrderHold,
+    )
+
+    I2 = np.eye(2)
+    builder = DiagramBuilder()
+    r, width = robot.wheel_radius, robot.track_width
+    references = builder.AddSystem(MatrixGain(np.array([[1, -0.5 * width], [1, 0.5 * width]]) / r))
+    both = builder.AddSystem(Multiplexer([2, 2]))
+    error = builder.AddSystem(MatrixGain(np.hstack([I2, -I2])))
+    sample = builder.AddSystem(ZeroOrderHold(period, 2))
+    pi = builder.AddSystem(LinearSystem(I2, period * I2, ki * I2, kp * I2, time_period=period))
+    limit = builder.AddSystem(Saturation(-voltage_max * np.ones(2), voltage_max * np.ones(2)))
+    motors = builder.AddSystem(LinearSystem(-motor.a * I2, motor.b * I2, I2, np.zeros((2, 2))))
+    x, u = MakeVectorVariable(3, "x"), MakeVectorVariable(2, "u")
+    kinematics = builder.AddSystem(
+        SymbolicVectorSystem(
+            state=x, input=u, dynamics=replace(robot, input="wheel_speeds").dynamics(x, u), output=x
+        )
+    )
+    chain = [(references, both, 0), (motors, both, 1), (both, error, 0), (error, sample, 0)]
+    chain += [(sample, pi, 0), (pi, limit, 0), (limit, motors, 0), (motors, kinematics, 0)]
+    for source, sink, index in chain:
+        builder.Connect(source.get_output_port(), sink.get_input_port(index))
+    builder.ExportInput(references.get_input_port(), "command")
+    builder.ExportOutput(kinematics.get_output_port(), "pose")
+    return builder.Build()
+
+
+def _cascade_rates(duration: float = 18.0) -> tuple[float, float, float]:
+    """Simulated seconds per wall second of :class:`CascadedDiffDrive` and of
+    :func:`_cpp_cascade` under the same varying command (held every 1/64 s), and their
+    largest pose difference [m]."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import (
+        Adder,
+        ConstantVectorSource,
+        LogVectorOutput,
+        Sine,
+        ZeroOrderHold,
+    )
+
+    from modelfirst.systems.plants import CascadedDiffDrive, DcMotor, Unicycle
+
+    robot, motor = Unicycle(), DcMotor()
+    results = []
+    for drive in (CascadedDiffDrive(robot, motor), _cpp_cascade(robot, motor)):
+        builder = DiagramBuilder()
+        builder.AddSystem(drive)
+        wave = builder.AddSystem(Sine([0.2, 1.0], [0.5, 0.7], [0.0, 0.0]))
+        bias = builder.AddSystem(ConstantVectorSource([0.25, 0.0]))
+        add = builder.AddSystem(Adder(2, 2))
+        hold = builder.AddSystem(ZeroOrderHold(1.0 / 64.0, 2))
+        builder.Connect(wave.get_output_port(0), add.get_input_port(0))
+        builder.Connect(bias.get_output_port(), add.get_input_port(1))
+        builder.Connect(add.get_output_port(), hold.get_input_port())
+        builder.Connect(hold.get_output_port(), drive.GetInputPort("command"))
+        log = LogVectorOutput(drive.GetOutputPort("pose"), builder, 1.0 / 64.0)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        simulator.get_mutable_integrator().set_target_accuracy(1e-6)  # the Session's
+        simulator.Initialize()
+        start = time.perf_counter()
+        simulator.AdvanceTo(duration)
+        spent = time.perf_counter() - start
+        results.append((duration / spent, log.FindLog(simulator.get_context()).data()))
+    (ours, pose), (baseline, pose_cpp) = results
+    return ours, baseline, float(np.abs(pose - pose_cpp).max())
 
 
 def grid_graph(free: np.ndarray, *, diagonal: bool = True):
@@ -509,13 +602,15 @@ def bench_safety(session: Session) -> dict:
     set up and solved from scratch by OSQP and by Clarabel, with the largest input
     difference; the dynamic window (20 × 20 samples, 1 s horizon, 20 circles) vectorised
     vs a per-sample Python loop; and nav-grid-20's simulated seconds per wall second (the
-    whole stack on the 1 kHz cascade, and on the kinematic plant)."""
+    whole stack on the 1 kHz cascade, and on the kinematic plant; the simulation alone and
+    the whole scenario with its metrics and figures; medians of 5)."""
     import clarabel
     import osqp
     from scipy import sparse
 
+    from modelfirst.diagrams.navigation import navigation_config, run_navigation
     from modelfirst.diagrams.registry import get_scenario
-    from modelfirst.diagrams.worlds import grid20_trajectory
+    from modelfirst.diagrams.worlds import grid20_trajectory, grid20_world
     from modelfirst.systems.controllers.dwa import DwaConfig, evaluate_window
     from modelfirst.systems.controllers.pure_pursuit import (
         PurePursuitConfig,
@@ -662,22 +757,34 @@ def bench_safety(session: Session) -> dict:
     )
     session.progress(0.7, "bench safety")
     scenario = get_scenario("nav-grid-20")
+    world = grid20_world()
     for plant in ("cascade", "kinematic"):
-        spent = []
-        for _ in range(3):
+        p = SimpleNamespace(**scenario.resolve({"plant": plant}))
+        config = navigation_config(p)
+        simulating, whole = [], []
+        for _ in range(5):
+            start = time.perf_counter()
+            run_navigation(
+                world, config, session.quiet(), plant=plant, duration=p.duration, label="nav"
+            )
+            simulating.append(time.perf_counter() - start)
             start = time.perf_counter()
             _, result = scenario.run({"plant": plant}, session=session.quiet())
-            spent.append(time.perf_counter() - start)
+            whole.append(time.perf_counter() - start)
         simulated = result.metrics["duration_s"]
-        rows.append(
-            {
-                "case": f"nav-grid-20 end to end, {plant} plant",
-                "ours": "the navigation stack to the goal (build, simulate, metrics, figures)",
-                "sim_s": simulated,
-                "wall_s": float(np.median(spent)),
-                "real_time_factor": simulated / float(np.median(spent)),
-            }
-        )
+        for what, spent in (
+            ("build and simulate the stack to the goal", simulating),
+            ("the scenario: build, simulate, metrics, figures", whole),
+        ):
+            rows.append(
+                {
+                    "case": f"nav-grid-20, {plant} plant",
+                    "ours": what,
+                    "sim_s": simulated,
+                    "wall_s": float(np.median(spent)),
+                    "real_time_factor": simulated / float(np.median(spent)),
+                }
+            )
     session.progress(1.0, "bench safety")
     return {"benchmark": "safety", "rows": rows}
 

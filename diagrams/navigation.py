@@ -33,6 +33,7 @@ from modelfirst.systems.controllers.pure_pursuit import (
     PurePursuitConfig,
     PursuitStatus,
 )
+from modelfirst.systems.plants import CascadedDiffDrive, Plant, Unicycle
 from modelfirst.systems.safety.cbf import CbfConfig, CbfStatus, SafetyFilter, UnicycleCbf
 from modelfirst.systems.safety.collision_monitor import CollisionMonitor, Zone
 from modelfirst.systems.safety.geometry import (
@@ -54,6 +55,8 @@ from modelfirst.systems.visualizers import (
     set_top_view,
 )
 from modelfirst.systems.visualizers.painters import PURPLE
+
+LOG_PERIOD = 1.0 / 64.0  # [s] the navigation scenarios' logging period
 
 GOAL_TOLERANCE = 0.1  # [m] the follower said "goal reached" and the robot ended this close
 
@@ -436,8 +439,8 @@ def simulate_to_goal(session, diagram, context, duration, *, arrived, label, rea
 def build_navigation(builder, world: NavWorld, config: NavigationConfig, plant) -> Navigation:
     """Add the stack of :class:`NavigationConfig` for ``world`` to ``builder``, driving
     ``plant`` (a system already in the builder, with a ``command`` (v, ω) input and a
-    ``pose`` output: ``Plant(Unicycle())``, :func:`MakeCascadedDiffDrive` or the rover
-    bridge)."""
+    ``pose`` output: ``Plant(Unicycle())``,
+    :class:`~modelfirst.systems.plants.CascadedDiffDrive` or the rover bridge)."""
     inflation = config.robot_radius + config.margin
     slots = max(world.dynamic_count, 1)
     circles, velocities, appear = world.dynamic_circles()
@@ -544,6 +547,47 @@ def build_navigation(builder, world: NavWorld, config: NavigationConfig, plant) 
     return Navigation(
         replanner, follower, stamp, cbf, smoother, watchdog, monitor, obstacles, pose, command
     )
+
+
+def navigation_plant(kind: str, command_period: float):
+    """The robot of the navigation scenarios: ``"cascade"``, the
+    :class:`~modelfirst.systems.plants.CascadedDiffDrive` reading its command every
+    ``command_period`` [s] (the rate of the block that drives it), or ``"kinematic"``,
+    ``Plant(Unicycle())``."""
+    check_choice("plant", kind, ("cascade", "kinematic"))
+    if kind == "cascade":
+        return CascadedDiffDrive(command_period=command_period)
+    return Plant(Unicycle(), count_input_faults=True)
+
+
+def set_pose(plant, root_context, pose) -> None:
+    """Place ``plant`` (a ``Plant`` of a mobile base, or the cascade) at ``pose``
+    (x, y, θ) in ``root_context``."""
+    context = plant.GetMyMutableContextFromRoot(root_context)
+    if isinstance(plant, CascadedDiffDrive):
+        plant.set_pose(context, pose)
+        return
+    state = context.get_mutable_continuous_state_vector()
+    state.SetAtIndex(0, pose[0])
+    state.SetAtIndex(1, pose[1])
+    state.SetAtIndex(2, pose[2])
+
+
+def run_navigation(
+    world: NavWorld, config: NavigationConfig, session, *, plant: str, duration: float, label
+):
+    """Build the stack on the :func:`navigation_plant` ``plant``, simulate up to
+    ``duration`` [s] (less when the goal is reached) from ``world.start``, logging every
+    :data:`LOG_PERIOD`; returns :meth:`Navigation.logs`."""
+    builder = DiagramBuilder()
+    robot = builder.AddNamedSystem("robot", navigation_plant(plant, config.safety_period))
+    nav = build_navigation(builder, world, config, robot)
+    nav.add_loggers(builder, LOG_PERIOD)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    set_pose(robot, context, world.start)
+    simulate_to_goal(session, diagram, context, duration, arrived=nav.arrived, label=label)
+    return nav.logs(context)
 
 
 def navigation_config(p) -> NavigationConfig:

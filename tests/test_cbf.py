@@ -1,7 +1,8 @@
 """CBF safety filter: rows against hand-derived ones, the QP against closed forms and
 Clarabel (random problems, feasible and infeasible), forward invariance of closed loops
-checked with shapely distances (unicycle, planar double integrator with a high-order CBF,
-Ackermann car, a moving obstacle, an occupancy grid), bad input, errors."""
+checked with shapely distances (unicycle, planar double integrator and a car with a speed
+state under high-order CBFs, Ackermann car, a moving obstacle, an occupancy grid), bad input,
+errors."""
 
 import clarabel
 import numpy as np
@@ -17,6 +18,7 @@ from modelfirst.systems.controllers.waypoints import WaypointFollower
 from modelfirst.systems.plants import Ackermann, LinearPlant, Plant, Unicycle
 from modelfirst.systems.safety.cbf import (
     AckermannCbf,
+    AckermannHocbf,
     CbfConfig,
     CbfFilter,
     CbfStatus,
@@ -290,7 +292,9 @@ def test_hocbf_row_matches_the_hand_derivation_with_a_moving_circle():
 
 
 @pytest.mark.parametrize(
-    "model", [UnicycleCbf(), AckermannCbf(), DoubleIntegratorCbf()], ids=lambda m: type(m).__name__
+    "model",
+    [UnicycleCbf(), AckermannCbf(), AckermannHocbf(), DoubleIntegratorCbf()],
+    ids=lambda m: type(m).__name__,
 )
 def test_compiled_rows_equal_the_numpy_rows_and_batch_equals_scalar(model):
     rng = np.random.default_rng(7)
@@ -351,6 +355,79 @@ def test_qp_data_solved_by_clarabel_gives_the_ackermann_filter_output():
     h = np.r_[upper[finite_hi], -lower[finite_lo]]
     u = _clarabel(P, q, G, h)
     np.testing.assert_allclose([v, v * np.tan(phi) / car.wheelbase], u, rtol=0, atol=1e-7)
+
+
+def _rk4(f, x, u, dt):
+    k1 = f(x, u)
+    k2 = f(x + 0.5 * dt * k1, u)
+    k3 = f(x + 0.5 * dt * k2, u)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + f(x + dt * k3, u))
+
+
+@pytest.mark.parametrize(
+    "obstacles, distance",
+    [
+        (Obstacles(circles=[(1.0, 0.4, 0.3)]), lambda p: np.hypot(p[0] - 1.0, p[1] - 0.4) - 0.3),
+        # A square's face x = 1 (the nearest feature for these states): d = 1 − x.
+        (
+            Obstacles(polygons=(np.array([[1.0, -2.0], [3.0, -2.0], [3.0, 2.0], [1.0, 2.0]]),)),
+            lambda p: 1.0 - p[0],
+        ),
+    ],
+    ids=["circle", "polygon-face"],
+)
+def test_car_hocbf_row_is_the_derivative_of_psi1_along_the_car(obstacles, distance):
+    # ψ₁ = ḣ + γ₁ h along the true car (Ackermann, speed state): the row a·u ≥ b is
+    # ψ̇₁ + γ₂ ψ₁ ≥ 0, so a·u − b = ψ̇₁ + γ₂ ψ₁ for every (a, φ); ψ̇₁ by central differences
+    # of ψ₁ on RK4 steps of the plant's own dynamics, ḣ by differences of h.
+    g1, g2 = 0.7, 1.9
+    car = Ackermann(input="acceleration")
+    model = AckermannHocbf(car=car, radius=0.1, a_max=3.0)
+    cbf = CbfFilter(model, obstacles=obstacles, config=CbfConfig(alpha=g2, alpha1=g1))
+    rng = np.random.default_rng(11)
+    f = car.dynamics
+    h = lambda x: distance(x[:2]) - model.margin  # noqa: E731
+    dt = 1e-4
+
+    def psi1(x, u):
+        h_dot = (h(_rk4(f, x, u, dt)) - h(_rk4(f, x, u, -dt))) / (2 * dt)
+        return h_dot + g1 * h(x)
+
+    for _ in range(20):
+        x = np.r_[rng.uniform(-0.5, 0.3, 2), rng.uniform(-np.pi, np.pi), rng.uniform(-1, 1)]
+        u = np.r_[rng.uniform(-2, 2), rng.uniform(-0.5, 0.5)]
+        rows = cbf.rows(x[None])
+        kappa = np.tan(u[1]) / car.wheelbase
+        lhs = rows.a[0, 0] @ [u[0], kappa] - rows.b[0, 0]
+        step = 1e-3
+        psi_dot = (psi1(_rk4(f, x, u, step), u) - psi1(_rk4(f, x, u, -step), u)) / (2 * step)
+        assert lhs == pytest.approx(psi_dot + g2 * psi1(x, u), abs=2e-5)
+
+
+def test_car_hocbf_maps_curvature_to_steering_and_brakes_along_the_speed():
+    car = Ackermann(input="acceleration")
+    model = AckermannHocbf(car=car, a_max=2.0)
+    cbf = CbfFilter(model)
+    out = cbf.filter([0.0, 0.0, 0.0, 0.5], [0.3, 1.2])  # no obstacle; φ beyond φ_max
+    assert out.status == CbfStatus.ACTIVE
+    np.testing.assert_allclose(out.safe_command, [0.3, car.steering_max], atol=1e-12)
+    assert cbf.filter([0.0, 0.0, 0.0, 0.5], [-0.3, 0.2]).status == CbfStatus.PASS
+    for v, a in [(0.4, -2.0), (-0.4, 2.0), (0.0, 0.0), (np.nan, 0.0)]:
+        bad = cbf.filter([0.0, 0.0, 0.0, v], [np.nan, 0.0])
+        assert bad.status == CbfStatus.INVALID_INPUT
+        np.testing.assert_array_equal(bad.safe_command, [a, 0.0])
+    # Head-on at 1 m/s, too close to stop at a_max: RELAXED, full braking, wheels straight.
+    cbf = CbfFilter(
+        model,
+        obstacles=Obstacles(circles=[(0.6, 0.0, 0.2)]),
+        config=CbfConfig(alpha=2.0, alpha1=1.0),
+    )
+    out = cbf.filter([0.0, 0.0, 0.0, 1.0], [1.0, 0.3])
+    h = 0.6 - 0.2 - model.margin
+    assert out.status == CbfStatus.RELAXED
+    # ∇d = (−1, 0), ḣ = −v, κ = 0, J = [e, v² n]: −a ≥ (γ₁ + γ) v − γ γ₁ h.
+    assert out.slack == pytest.approx((1.0 + 2.0) * 1.0 - 2.0 * h - 2.0, abs=1e-9)
+    np.testing.assert_allclose(out.safe_command[0], -2.0, atol=1e-9)
 
 
 def test_ackermann_steering_beyond_its_limit_is_clipped_not_passed():
@@ -448,16 +525,19 @@ class _CarToGoal(LeafSystem):
     """A nominal car controller that ignores obstacles: constant speed, steering at the
     goal (pure pursuit on the goal point, look-ahead 0.5 m)."""
 
-    def __init__(self, goal, speed, wheelbase):
+    def __init__(self, goal, speed, wheelbase, speed_gain=None):
         super().__init__()
         self.goal, self.speed, self.wheelbase = np.asarray(goal, float), speed, wheelbase
-        self._pose = self.DeclareVectorInputPort("pose", 3)
+        self.speed_gain = speed_gain  # a = k (speed − v) for a car with a speed state
+        self._pose = self.DeclareVectorInputPort("pose", 3 if speed_gain is None else 4)
         self.DeclareVectorOutputPort("command", 2, self._calc)
 
     def _calc(self, context, output):
-        x, y, theta = self._pose.Eval(context)
+        state = self._pose.Eval(context)
+        x, y, theta = state[:3]
         alpha = np.angle(np.exp(1j * (np.arctan2(self.goal[1] - y, self.goal[0] - x) - theta)))
-        output.SetFromVector([self.speed, np.arctan(4 * self.wheelbase * np.sin(alpha))])
+        drive = self.speed if self.speed_gain is None else self.speed_gain * (self.speed - state[3])
+        output.SetFromVector([drive, np.arctan(4 * self.wheelbase * np.sin(alpha))])
 
 
 def test_ackermann_car_stays_clear_and_gets_past():
@@ -480,6 +560,70 @@ def test_ackermann_car_stays_clear_and_gets_past():
     assert barrier.min() < 0.05
     assert _clearance(X[:, :2]).min() >= model.radius
     assert X[-1, 0] > 3.5
+
+
+@pytest.mark.parametrize("period", [None, 1 / 64])
+def test_car_with_a_speed_state_hocbf_stays_clear_and_gets_past(period):
+    car = Ackermann(input="acceleration")
+    model = AckermannHocbf(car=car, radius=0.1, a_max=1.5)
+    log = _loop(
+        model,
+        car,
+        _CarToGoal([4.5, 0.0], 0.5, car.wheelbase, speed_gain=2.0),
+        command_port="command",
+        measured="pose",
+        period=period,
+        t_final=14.0,
+        config=CbfConfig(alpha=3.0, alpha1=1.5, weights=(1.0, 0.002)),
+    )
+    X = log["state"]
+    barrier = _clearance(X[:, :2]) - model.margin
+    tol = 1e-4 if period is None else 0.5 * period
+    assert barrier.min() >= -tol - SHAPE_TOL
+    assert barrier.min() < 0.05  # it had to steer or brake
+    assert X[-1, 0] > 3.3
+    assert np.any(log["status"] == CbfStatus.ACTIVE)
+    assert not np.any(log["status"] == CbfStatus.RELAXED)
+
+
+def test_car_hocbf_keeps_every_seeded_start_clear():
+    # 200 seeded cars among random circles, each starting safe with ψ₁ ≥ 0 and a nominal
+    # command that ignores the obstacles (full throttle, random steering), simulated by
+    # RK4 at 1 ms with the filter sampled every step: h ≥ 0 (the circles' closed-form
+    # distance) along every run, where the same cars unfiltered hit.
+    rng = np.random.default_rng(5)
+    car = Ackermann(input="acceleration")
+    model = AckermannHocbf(car=car, radius=0.1, a_max=2.0)
+    circles = np.c_[rng.uniform(-2, 2, (12, 2)), rng.uniform(0.1, 0.4, 12)]
+    g1 = 0.6
+    config = CbfConfig(alpha=3.0, alpha1=g1, weights=(1.0, 0.002))
+    cbf = CbfFilter(model, obstacles=Obstacles(circles=circles), config=config)
+
+    def barrier(x):
+        offset = x[:, None, :2] - circles[None, :, :2]
+        return (np.hypot(offset[..., 0], offset[..., 1]) - circles[:, 2]).min(1) - model.margin
+
+    B = 400
+    x = np.c_[rng.uniform(-2.5, 2.5, (B, 2)), rng.uniform(-np.pi, np.pi, B), rng.uniform(0, 1, B)]
+    offset = x[:, None, :2] - circles[None, :, :2]
+    unit = offset / np.linalg.norm(offset, axis=2, keepdims=True)
+    h_dot = np.einsum("bki,bi->bk", unit, x[:, 3:4] * np.c_[np.cos(x[:, 2]), np.sin(x[:, 2])])
+    keep = (barrier(x) > 0.05) & np.all(h_dot + g1 * cbf.rows(x).h >= 0.0, axis=1)  # ψ₁ ≥ 0
+    x = x[keep][:200]
+    assert len(x) == 200
+    free = x.copy()
+    nominal = np.c_[np.full(len(x), 2.0), rng.uniform(-0.5, 0.5, len(x))]
+    lowest, lowest_free = barrier(x), barrier(free)
+    statuses = np.zeros(4, int)
+    for _ in range(2000):
+        out = cbf.filter_batch(x, nominal)
+        statuses += np.bincount(out.status, minlength=4)
+        x = _rk4(car.dynamics, x, out.safe_command, 1e-3)
+        free = _rk4(car.dynamics, free, nominal, 1e-3)
+        lowest, lowest_free = np.minimum(lowest, barrier(x)), np.minimum(lowest_free, barrier(free))
+    assert lowest.min() >= -1e-5
+    assert np.sum(lowest_free < -model.radius) >= 20  # unfiltered, the car's centre hits
+    assert statuses[CbfStatus.ACTIVE] > 0 and statuses[CbfStatus.RELAXED] == 0
 
 
 @pytest.mark.parametrize("period", [None, 1 / 64])
@@ -613,6 +757,13 @@ def test_non_finite_or_unconnected_obstacles_brake_the_double_integrator():
         (lambda: UnicycleCbf(v_min=0.1), ValueError, "v_min must be finite and <= 0"),
         (lambda: UnicycleCbf(radius=-1), ValueError, "radius must be"),
         (lambda: AckermannCbf(car=Unicycle()), TypeError, "car must be an Ackermann"),
+        (
+            lambda: AckermannCbf(car=Ackermann(input="acceleration")),
+            TypeError,
+            r'car must be an Ackermann\(input="speed"\)',
+        ),
+        (lambda: AckermannHocbf(car=Ackermann()), TypeError, "input=.acceleration"),
+        (lambda: AckermannHocbf(a_max=-1.0), ValueError, "a_max must be"),
         (lambda: DoubleIntegratorCbf(a_max=0), ValueError, "a_max must be"),
         (lambda: SafetyFilter(Unicycle()), TypeError, "model must be a CbfModel"),
         (lambda: SafetyFilter(UnicycleCbf(), max_moving=-1), ValueError, "max_moving must be"),

@@ -36,6 +36,7 @@ CONTINUOUS = {
         5,
     ),
     "ackermann": (Ackermann(), "command", ("state", "pose"), 3),
+    "ackermann-acceleration": (Ackermann(input="acceleration"), "command", ("state", "pose"), 4),
     "holonomic": (Holonomic(), "command", ("state", "pose"), 3),
     "mecanum": (Holonomic(input="wheel_speeds"), "wheel_speeds", ("state", "pose"), 3),
     "arm": (PlanarArm(link_lengths=(1.0, 0.7, 0.5)), "control", ("state", "end_effector"), 3),

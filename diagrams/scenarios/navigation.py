@@ -13,10 +13,9 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from modelfirst.diagrams.navigation import (
     GOAL_TOLERANCE,
-    NavigationConfig,
+    LOG_PERIOD,
     NavWorld,
     arrived,
-    build_navigation,
     clearances,
     collect_logs,
     collisions,
@@ -25,6 +24,8 @@ from modelfirst.diagrams.navigation import (
     navigation_result,
     plan_path,
     replay_poses,
+    run_navigation,
+    set_pose,
     simulate_to_goal,
 )
 from modelfirst.diagrams.registry import ScenarioResult, register
@@ -37,44 +38,8 @@ from modelfirst.systems.controllers.pure_pursuit import (
     PurePursuitConfig,
     PursuitStatus,
 )
-from modelfirst.systems.plants import Ackermann, MakeCascadedDiffDrive, Plant, Unicycle
+from modelfirst.systems.plants import Ackermann, CascadedDiffDrive, Plant
 from modelfirst.systems.safety.geometry import Obstacles
-from modelfirst.systems.validation import check_choice
-
-LOG = 1.0 / 64.0  # [s] logging period
-
-
-def _plant(kind: str):
-    check_choice("plant", kind, ("cascade", "kinematic"))
-    if kind == "cascade":
-        return MakeCascadedDiffDrive()
-    return Plant(Unicycle(), count_input_faults=True)
-
-
-def set_pose(plant, root_context, pose) -> None:
-    """Place ``plant`` (a ``Plant`` of a mobile base, or the cascade's diagram, whose
-    ``kinematics`` holds the pose) at ``pose`` (x, y, θ) in ``root_context``."""
-    system = (
-        plant.GetSubsystemByName("kinematics") if hasattr(plant, "GetSubsystemByName") else plant
-    )
-    state = system.GetMyMutableContextFromRoot(root_context).get_mutable_continuous_state_vector()
-    state.SetAtIndex(0, pose[0])
-    state.SetAtIndex(1, pose[1])
-    state.SetAtIndex(2, pose[2])
-
-
-def run_navigation(world: NavWorld, config: NavigationConfig, p, session, *, label):
-    """Build the stack on the plant ``p.plant``, simulate up to ``p.duration`` [s] (less
-    when the goal is reached) from ``world.start``; returns :meth:`Navigation.logs`."""
-    builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("robot", _plant(p.plant))
-    nav = build_navigation(builder, world, config, plant)
-    nav.add_loggers(builder, LOG)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    set_pose(plant, context, world.start)
-    simulate_to_goal(session, diagram, context, p.duration, arrived=nav.arrived, label=label)
-    return nav.logs(context)
 
 
 def follow(plant, follower, start, p, session, *, extra=()) -> dict:
@@ -89,7 +54,7 @@ def follow(plant, follower, start, p, session, *, extra=()) -> dict:
     ports = {"pose": plant.GetOutputPort("pose")}
     for name in ("command", "status", *extra):
         ports[name] = block.GetOutputPort(name)
-    loggers = {name: LogVectorOutput(port, builder, LOG) for name, port in ports.items()}
+    loggers = {name: LogVectorOutput(port, builder, LOG_PERIOD) for name, port in ports.items()}
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     set_pose(plant, context, start)
@@ -107,7 +72,10 @@ def follow(plant, follower, start, p, session, *, extra=()) -> dict:
 def _navigate(world, p, session, label):
     config = navigation_config(p)
     return navigation_result(
-        world, config, run_navigation(world, config, p, session, label=label), session
+        world,
+        config,
+        run_navigation(world, config, session, plant=p.plant, duration=p.duration, label=label),
+        session,
     )
 
 
@@ -233,8 +201,9 @@ def dwa_corridor(p, session):
     # and its path-alignment term: alone, the goal's heading term leads into the clutter.
     inflated = world.grid.inflate(p.robot_radius + 0.05)  # walls included
     path = plan_path(inflated, world.start[:2], world.goal, corner_radius=0.3, sample=0.05)
-    follower = DynamicWindow(config, path=path, obstacles=world.obstacles, period=1 / 16)
-    logs = follow(MakeCascadedDiffDrive(), follower, world.start, p, session)
+    period = 1 / 16
+    follower = DynamicWindow(config, path=path, obstacles=world.obstacles, period=period)
+    logs = follow(CascadedDiffDrive(command_period=period), follower, world.start, p, session)
     t, pose, command = logs["t"], logs["pose"], logs["command"]
     clearance = clearances(world, t, pose[:, :2], p.robot_radius)
     arrived = np.flatnonzero(logs["status"][:, 0] == DwaStatus.GOAL_REACHED)

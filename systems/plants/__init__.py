@@ -15,21 +15,20 @@ from modelfirst.systems.plants.multicopter import (
 )
 from modelfirst.systems.plants.pendulum import Pendulum
 from modelfirst.systems.plants.planar_arm import MakePlanarArmMultibody, PlanarArm, UnreachableError
-from modelfirst.systems.plants.unicycle import FiniteCommand, MakeCascadedDiffDrive, Unicycle
+from modelfirst.systems.plants.unicycle import CascadedDiffDrive, Unicycle
 
 __all__ = [
     "Ackermann",
     "CartPole",
+    "CascadedDiffDrive",
     "DcMotor",
     "DcMotorCurrent",
     "DiscreteMotor",
     "DoubleIntegrator",
     "Equilibrium",
-    "FiniteCommand",
     "Holonomic",
     "LandMode",
     "LinearPlant",
-    "MakeCascadedDiffDrive",
     "MakePlanarArmMultibody",
     "MakeSimulatedCopter",
     "MakeYawRateCar",

@@ -10,18 +10,20 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from modelfirst.systems.numerics import clip, stack
 from modelfirst.systems.plants.base import Plant, PlantModel, pose_output
 from modelfirst.systems.plants.unicycle import Unicycle
-from modelfirst.systems.validation import check_positive
+from modelfirst.systems.validation import check_choice, check_positive
 
 
 @dataclass(frozen=True)
 class Ackermann(PlantModel):
-    r"""Kinematic bicycle with a steering limit.
+    r"""Kinematic bicycle with a steering limit, driven by its speed or, with a speed
+    state, by its acceleration.
 
     .. math::
 
         \dot x = v\cos\theta,\quad \dot y = v\sin\theta,\quad
         \dot\theta = \frac{v \tan\varphi}{L},\qquad
         |\varphi| \le \varphi_{max}
+        \qquad (\text{and } \dot v = a \text{ with } \texttt{input="acceleration"})
 
     Parameters
     ----------
@@ -29,22 +31,39 @@ class Ackermann(PlantModel):
         ``L``, rear to front axle [m].
     steering_max : float
         ``φ_max`` [rad], in (0, π/2). A requested angle beyond it is saturated.
+    input : {"speed", "acceleration"}
+        ``"speed"``: input ``command`` = ``(v [m/s], φ [rad])``, state ``(x, y, θ)``.
+        ``"acceleration"``: input ``command`` = ``(a [m/s²], φ [rad])``, state
+        ``(x, y, θ, v)`` (the car whose speed has inertia, for a high-order CBF:
+        :class:`~modelfirst.systems.safety.cbf.AckermannHocbf`).
 
-    Input ``command`` = ``(v [m/s], φ [rad])``; state and ``pose`` ``(x, y, θ)``.
+    Outputs ``state`` and ``pose`` ``(x [m], y [m], θ [rad])`` of the rear-axle centre.
     """
 
     wheelbase: float = 0.3
     steering_max: float = np.pi / 6
+    input: str = "speed"
 
-    state_names = ("x", "y", "theta")
     input_port_name = "command"
-    input_names = ("v", "steering")
 
     def __post_init__(self):
         check_positive("wheelbase", self.wheelbase)
         check_positive("steering_max", self.steering_max)
         if self.steering_max >= np.pi / 2:
             raise ValueError(f"steering_max must be < π/2 rad; found {self.steering_max}")
+        check_choice("input", self.input, ("speed", "acceleration"))
+
+    @property
+    def has_speed_state(self) -> bool:
+        return self.input == "acceleration"
+
+    @property
+    def state_names(self):
+        return ("x", "y", "theta") + (("v",) if self.has_speed_state else ())
+
+    @property
+    def input_names(self):
+        return ("a" if self.has_speed_state else "v", "steering")
 
     @property
     def min_turning_radius(self) -> float:
@@ -64,9 +83,11 @@ class Ackermann(PlantModel):
             return self.wheelbase / np.tan(np.abs(steering))
 
     def dynamics(self, x, u):
-        v, theta = u[..., 0], x[..., 2]
+        theta = x[..., 2]
+        v = x[..., 3] if self.has_speed_state else u[..., 0]
         phi = clip(u[..., 1], -self.steering_max, self.steering_max)
-        return stack(v * np.cos(theta), v * np.sin(theta), v * np.tan(phi) / self.wheelbase)
+        pose_dot = (v * np.cos(theta), v * np.sin(theta), v * np.tan(phi) / self.wheelbase)
+        return stack(*pose_dot, u[..., 0]) if self.has_speed_state else stack(*pose_dot)
 
     def outputs(self):
         return (*super().outputs(), pose_output())

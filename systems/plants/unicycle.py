@@ -3,27 +3,18 @@ cascade of its wheel-speed loops."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass
 
 import numpy as np
-from pydrake.symbolic import MakeVectorVariable
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import (
-    LinearSystem,
-    MatrixGain,
-    Multiplexer,
-    Saturation,
-    SymbolicVectorSystem,
-    ZeroOrderHold,
-)
+from numba import njit
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from modelfirst.systems.numerics import stack
 from modelfirst.systems.plants.base import OutputSpec, PlantModel, pose_output
 from modelfirst.systems.plants.dc_motor import DcMotor
 from modelfirst.systems.validation import check_choice, check_positive
-
-I2 = np.eye(2)
-ONES2 = np.ones(2)
 
 
 @dataclass(frozen=True)
@@ -117,111 +108,181 @@ class Unicycle(PlantModel):
         )
 
 
-class FiniteCommand(LeafSystem):
-    """``command`` in, ``command`` out: the input when every entry is finite, else zeros
-    (stop). Its output is recomputed only when its input changes (its one prerequisite), so
-    in front of a fast C++ inner loop fed by held commands it costs nothing per step.
-
-    .. pydrake_system::
-
-        name: FiniteCommand
-        input_ports:
-        - command
-        output_ports:
-        - command
-    """
-
-    def __init__(self, size: int = 2):
-        super().__init__()
-        self._command = self.DeclareVectorInputPort("command", size)
-        self.DeclareVectorOutputPort(
-            "command",
-            size,
-            self._calc,
-            prerequisites_of_calc={self.input_port_ticket(self._command.get_index())},
-        )
-
-    def _calc(self, context, output):
-        command = self._command.Eval(context)
-        output.SetFromVector(command if np.all(np.isfinite(command)) else np.zeros(command.size))
+_SIZE = 10  # the cascade's discrete state: x, y, θ, ω_L, ω_R, I_L, I_R, r_L, r_R, t_last
 
 
-def MakeCascadedDiffDrive(
-    robot: Unicycle | None = None,
-    motor: DcMotor | None = None,
-    *,
-    kp: float = 4.9,
-    ki: float = 90.0,
-    voltage_max: float = 12.0,
-    period: float = 1.0 / 1024.0,
-) -> Diagram:
+@njit(cache=True)
+def _cascade_advance(s, steps, partial, T, kp, ki, v_max, a, b, r, width, out):
+    """The wheel-speed PI loop from the cascade's state ``s`` (x, y, θ, ω_L, ω_R, I_L,
+    I_R, refs r_L, r_R, ...) over ``steps`` whole periods T, then ``partial`` [s] of the
+    next: ``out`` = (x, y, θ, ω_L, ω_R, I_L, I_R) at the end and the voltage (u_L, u_R) of
+    the period in progress. Each period's voltage u = sat(Kp e + Ki I), e = r − ω at its
+    start, I += T e at its end, drives the motors exactly, ω(τ) = ω + (b u − a ω)(1 −
+    e^{−aτ})/a, and the pose by RK4 on that ω(τ)."""
+    x = s[:7].copy()
+    error, u = np.empty(2), np.empty(2)
+    wheels, slopes, probe = np.empty((3, 2)), np.empty((4, 3)), np.empty(3)
+    for k in range(steps + 1):
+        for i in range(2):
+            error[i] = s[7 + i] - x[3 + i]
+            u[i] = min(max(kp * error[i] + ki * x[5 + i], -v_max), v_max)
+        h = T if k < steps else partial
+        if h <= 0.0:
+            break
+        for j in range(3):  # ω at τ = 0, h/2, h
+            grow = -math.expm1(-a * 0.5 * j * h) / a
+            for i in range(2):
+                wheels[j, i] = x[3 + i] + (b * u[i] - a * x[3 + i]) * grow
+        for stage in range(4):  # RK4 stages at τ = 0, h/2, h/2, h
+            j = (stage + 1) // 2
+            for n in range(3):
+                probe[n] = x[n] + (0.5 * j * h * slopes[stage - 1, n] if stage else 0.0)
+            v = 0.5 * r * (wheels[j, 0] + wheels[j, 1])
+            slopes[stage, 0] = v * math.cos(probe[2])
+            slopes[stage, 1] = v * math.sin(probe[2])
+            slopes[stage, 2] = r * (wheels[j, 1] - wheels[j, 0]) / width
+        for n in range(3):
+            x[n] += h / 6.0 * (slopes[0, n] + 2.0 * (slopes[1, n] + slopes[2, n]) + slopes[3, n])
+        x[3:5] = wheels[2]
+        if k < steps:
+            x[5:7] += T * error
+    out[:7] = x
+    out[7:] = u
+
+
+class CascadedDiffDrive(LeafSystem):
     r"""A differential drive whose wheels are DC motors under a discrete wheel-speed PI
     loop (the cascade's inner loop), with the ``Unicycle``'s ports: ``command`` (v [m/s],
     ω [rad/s]) in; ``state`` and ``pose`` (x, y, θ), ``wheel_speeds`` (actual ω_L, ω_R
     [rad/s]) and ``voltage`` (V, per wheel) out.
 
-    The command becomes wheel-speed references (inverse kinematics of ``robot``); each wheel's
-    PI, sampled every ``period`` T [s] (1/1024 s: about 1 kHz; e_k = e(kT), held),
+    .. pydrake_system::
+
+        name: CascadedDiffDrive
+        input_ports:
+        - command
+        output_ports:
+        - state
+        - pose
+        - wheel_speeds
+        - voltage
+
+    The command becomes wheel-speed references (inverse kinematics of ``robot``); each
+    wheel's PI, sampled every ``period`` T [s] (1/1024 s: about 1 kHz; e_k = e(kT), held),
     :math:`u_k = \mathrm{sat}_{\pm V_{max}}(K_p e_k + K_i T \sum_{j<k} e_j)`, held over
     [kT, (k+1)T), drives its motor :math:`\dot\omega = -a\omega + b u` (``motor``,
-    default ``DcMotor()``: a = 5 s⁻¹, b = 10). The defaults place the continuous closed
-    loop's poles at ω_n = 30 rad/s, ζ = 0.9 (s² + (a + b K_p) s + b K_i). ``robot``
-    (default ``Unicycle()``) gives r and W; its own input and lag are not used (the motors
-    are the lag).
+    default ``DcMotor()``: a = 5 s⁻¹, b = 10), exactly (the motor under a held voltage has
+    a closed form); the pose follows by RK4 on the wheels' exact ω(t) within each period
+    (error ~1e-15 m per period). The defaults place the continuous closed loop's poles at
+    ω_n = 30 rad/s, ζ = 0.9 (s² + (a + b K_p) s + b K_i). ``robot`` (default
+    ``Unicycle()``) gives r and W; its own input and lag are not used (the motors are the
+    lag). The integral is not clamped while the voltage saturates: keep the commanded
+    accelerations within what ``voltage_max`` gives (the velocity smoother does).
 
-    Everything but :class:`FiniteCommand` (a non-finite command stops the wheels) is a
-    C++ block — the kinematics a ``SymbolicVectorSystem`` of :meth:`Unicycle.dynamics`, the
-    PI a discrete ``LinearSystem``, the motors a ``LinearSystem``, the limit a
-    ``Saturation`` — so the 1 kHz loop runs at about 100× real time. The integral is not
-    clamped while the voltage saturates (no anti-windup in Drake's primitives): keep the
-    commanded accelerations within what ``voltage_max`` gives (the velocity smoother does).
+    **Timing.** The command is read every ``command_period`` P (a multiple of T), at
+    :math:`T + kP`: one inner period after the ticks of an upstream discrete block of
+    period P, so the loop sees each of its commands from the next inner sample on, as a
+    1 kHz sampler would. Between reads the block runs the inner loop itself (compiled),
+    and its outputs at any time t are the loop advanced from the last read to t: one Drake
+    event per P instead of one per T (the whole loop at thousands × real time). It equals a
+    1 kHz loop sampling the command exactly when the command only changes at multiples of
+    P (the navigation stack's last safety layer, ``NavigationConfig.safety_period``); a
+    command changing in between reaches the wheels at the next read (a hold of P). A
+    non-finite command stops the wheels (references 0).
     """
-    robot = (
-        Unicycle(input="wheel_speeds")
-        if robot is None
-        else replace(robot, input="wheel_speeds", motor_time_constant=0.0)
-    )
-    motor = motor or DcMotor()
-    check_positive("kp", kp, allow_zero=True)
-    check_positive("ki", ki, allow_zero=True)
-    check_positive("voltage_max", voltage_max)
-    check_positive("period", period)
-    builder = DiagramBuilder()
-    guard = builder.AddNamedSystem("finite_command", FiniteCommand())
-    r, width = robot.wheel_radius, robot.track_width
-    inverse = np.array([[1.0, -0.5 * width], [1.0, 0.5 * width]]) / r  # (v, ω) -> (ω_L, ω_R)
-    references = builder.AddNamedSystem("wheel_references", MatrixGain(inverse))
-    feedback = builder.AddNamedSystem("wheel_speed_error", MatrixGain(np.hstack([I2, -I2])))
-    stack_ports = builder.AddNamedSystem("reference_and_speed", Multiplexer([2, 2]))
-    sample = builder.AddNamedSystem("wheel_speed_sampler", ZeroOrderHold(period, 2))
-    pi = builder.AddNamedSystem(
-        "wheel_speed_pi",
-        LinearSystem(I2, period * I2, ki * I2, kp * I2, time_period=period),
-    )
-    limit = builder.AddNamedSystem(
-        "voltage_limit", Saturation(-voltage_max * ONES2, voltage_max * ONES2)
-    )
-    motors = builder.AddNamedSystem(
-        "motors", LinearSystem(-motor.a * I2, motor.b * I2, I2, np.zeros((2, 2)))
-    )
-    x, u = MakeVectorVariable(3, "x"), MakeVectorVariable(2, "u")
-    with np.errstate(invalid="ignore"):  # numpy's flags on object arrays mean nothing here
-        dynamics = robot.dynamics(x, u)
-    kinematics = builder.AddNamedSystem(
-        "kinematics", SymbolicVectorSystem(state=x, input=u, dynamics=dynamics, output=x)
-    )
-    builder.Connect(guard.get_output_port(), references.get_input_port())
-    builder.Connect(references.get_output_port(), stack_ports.get_input_port(0))
-    builder.Connect(motors.get_output_port(), stack_ports.get_input_port(1))
-    builder.Connect(stack_ports.get_output_port(), feedback.get_input_port())
-    builder.Connect(feedback.get_output_port(), sample.get_input_port())
-    builder.Connect(sample.get_output_port(), pi.get_input_port())
-    builder.Connect(pi.get_output_port(), limit.get_input_port())
-    builder.Connect(limit.get_output_port(), motors.get_input_port())
-    builder.Connect(motors.get_output_port(), kinematics.get_input_port())
-    builder.ExportInput(guard.get_input_port(), "command")
-    builder.ExportOutput(kinematics.get_output_port(), "state")
-    builder.ExportOutput(kinematics.get_output_port(), "pose")
-    builder.ExportOutput(motors.get_output_port(), "wheel_speeds")
-    builder.ExportOutput(limit.get_output_port(), "voltage")
-    return builder.Build()
+
+    def __init__(
+        self,
+        robot: Unicycle | None = None,
+        motor: DcMotor | None = None,
+        *,
+        kp: float = 4.9,
+        ki: float = 90.0,
+        voltage_max: float = 12.0,
+        period: float = 1.0 / 1024.0,
+        command_period: float = 1.0 / 64.0,
+    ):
+        super().__init__()
+        self.robot = robot or Unicycle()
+        self.motor = motor or DcMotor()
+        if not isinstance(self.robot, Unicycle):
+            raise TypeError(f"robot must be a Unicycle; found {type(self.robot).__name__}")
+        if not isinstance(self.motor, DcMotor):
+            raise TypeError(f"motor must be a DcMotor; found {type(self.motor).__name__}")
+        check_positive("kp", kp, allow_zero=True)
+        check_positive("ki", ki, allow_zero=True)
+        check_positive("voltage_max", voltage_max)
+        self.period = check_positive("period", period)
+        self.command_period = check_positive("command_period", command_period)
+        self.steps = round(command_period / period)
+        if self.steps < 1 or abs(self.steps * period - command_period) > 1e-9 * command_period:
+            raise ValueError(
+                f"command_period ({command_period}) must be a whole multiple of period ({period})"
+            )
+        self._constants = (
+            float(period),
+            float(kp),
+            float(ki),
+            float(voltage_max),
+            float(self.motor.a),
+            float(self.motor.b),
+            float(self.robot.wheel_radius),
+            float(self.robot.track_width),
+        )
+        # (v, ω) -> (ω_L, ω_R): Unicycle.wheel_speeds_from_command as a matrix
+        self._inverse = self.robot.wheel_speeds_from_command(np.eye(2)).T
+        self._command = self.DeclareVectorInputPort("command", 2)
+        self._state = self.DeclareDiscreteState(_SIZE)
+        self.DeclareInitializationDiscreteUpdateEvent(self._read)
+        self.DeclarePeriodicDiscreteUpdateEvent(command_period, period, self._read)
+        self._now = self.DeclareCacheEntry(
+            "loop now",
+            ValueProducer(allocate=AbstractValue.Make(np.zeros(9)).Clone, calc=self._calc_now),
+            {self.time_ticket(), self.xd_ticket()},
+        )
+        for name, (start, size) in {
+            "state": (0, 3),
+            "pose": (0, 3),
+            "wheel_speeds": (3, 2),
+            "voltage": (7, 2),
+        }.items():
+            self.DeclareVectorOutputPort(
+                name,
+                size,
+                lambda c, out, a=start, z=start + size: out.SetFromVector(self._now.Eval(c)[a:z]),
+                prerequisites_of_calc={self._now.ticket()},
+            )
+
+    def _advance(self, context, out, *, at_sample: bool):
+        """The loop advanced to the context's time. ``at_sample``: over whole periods,
+        with the sample at that time taken (a read); otherwise as the outputs show it
+        between samples, where a sample time still belongs to the period it ends (Drake's
+        convention: a discrete block's output changes after its update at that time)."""
+        s = context.get_discrete_state(self._state).get_value()
+        elapsed = max(context.get_time() - s[9], 0.0) / self.period
+        if at_sample:  # whole periods (a start off the grid of T ends in a partial one)
+            steps = math.floor(elapsed + 1e-9)
+            partial = max(elapsed - steps, 0.0) * self.period
+        else:
+            steps = max(math.ceil(elapsed - 1e-9) - 1, 0)
+            partial = max(elapsed - steps, 0.0) * self.period
+        _cascade_advance(s, steps, partial, *self._constants, out[:9])
+
+    def _calc_now(self, context, value):
+        self._advance(context, value.get_mutable_value(), at_sample=False)
+
+    def _read(self, context, discrete_state):
+        state = np.empty(_SIZE)
+        self._advance(context, state, at_sample=True)  # fills 0..8; 7, 8 overwritten
+        refs = self._inverse @ self._command.Eval(context)
+        state[7:9] = refs if math.isfinite(refs[0]) and math.isfinite(refs[1]) else 0.0
+        state[9] = context.get_time()
+        discrete_state.get_mutable_vector(self._state).SetFromVector(state)
+
+    def set_pose(self, context, pose) -> None:
+        """Place the robot at ``pose`` (x [m], y [m], θ [rad]) in this block's ``context``
+        (before the simulation starts)."""
+        state = context.get_mutable_discrete_state(self._state)
+        state.SetAtIndex(0, pose[0])
+        state.SetAtIndex(1, pose[1])
+        state.SetAtIndex(2, pose[2])

@@ -3,6 +3,7 @@ watchdog and the collision monitor, with the obstacle geometry they share."""
 
 from modelfirst.systems.safety.cbf import (
     AckermannCbf,
+    AckermannHocbf,
     CbfConfig,
     CbfFilter,
     CbfModel,
@@ -39,6 +40,7 @@ from modelfirst.systems.safety.watchdog import CommandStamp, CommandWatchdog, Wa
 __all__ = [
     "MOVING_SIZE",
     "AckermannCbf",
+    "AckermannHocbf",
     "CbfConfig",
     "CbfFilter",
     "CbfModel",

@@ -13,17 +13,19 @@ For barriers :math:`h_i(x, t) = d_i(p(x), t) - \mu_i` (the signed distance
     \qquad u_{min} \le u \le u_{max}
 
 with a class-K function α (:class:`CbfConfig`). Relative degree 2 (a planar double
-integrator) uses the high-order CBF of Xiao & Belta: :math:`\psi_0 = h`,
-:math:`\psi_1 = \dot h + \alpha_1(h)`, constraint :math:`\dot\psi_1 + \alpha(\psi_1) \ge 0`.
+integrator, a car with a speed state) uses the high-order CBF of Xiao & Belta:
+:math:`\psi_0 = h`, :math:`\psi_1 = \dot h + \alpha_1(h)`, constraint
+:math:`\dot\psi_1 + \alpha(\psi_1) \ge 0`.
 
-Each model (:class:`UnicycleCbf`, :class:`AckermannCbf`, :class:`DoubleIntegratorCbf`,
-or a subclass of :class:`CbfModel`: one class per plant) gives the point, its Jacobian,
-the input box and any hard linear input constraint; every model has two QP inputs, and
-the QP is solved exactly by :func:`solve_cbf_qp` (a compiled projection onto a convex
-polygon, enumerating edges and vertices; about 1.5 µs for 20 barriers). When the barrier
-rows and the hard limits cannot all hold, the filter relaxes the barrier rows by the
-smallest common slack :math:`s^\star` (an exact LP) and, among the inputs that reach it,
-takes the one closest to the model's braking command (status ``RELAXED``).
+Each model (:class:`UnicycleCbf`, :class:`AckermannCbf`, :class:`AckermannHocbf`,
+:class:`DoubleIntegratorCbf`, or a subclass of :class:`CbfModel`: one class per plant)
+gives the point, its Jacobian, the input box and any hard linear input constraint; every
+model has two QP inputs, and the QP is solved exactly by :func:`solve_cbf_qp` (a
+compiled projection onto a convex polygon, enumerating edges and vertices; about 1.5 µs
+for 20 barriers). When the barrier rows and the hard limits cannot all hold, the filter
+relaxes the barrier rows by the smallest common slack :math:`s^\star` (an exact LP) and,
+among the inputs that reach it, takes the one closest to the model's braking command
+(status ``RELAXED``).
 
 * :class:`CbfFilter` — the filter as a library (one state or a batch of states, no
   Drake); :meth:`CbfFilter.qp_data` gives the QP in OSQP form for other solvers.
@@ -66,6 +68,7 @@ from modelfirst.systems.validation import as_matrix, check_positive
 
 __all__ = [
     "AckermannCbf",
+    "AckermannHocbf",
     "BarrierRows",
     "CbfConfig",
     "CbfFilter",
@@ -672,7 +675,8 @@ class AckermannCbf(CbfModel):
     back :math:`\varphi = \arctan(L\omega / v)` (the nominal steering, clipped, at v = 0):
     the car then moves exactly as the QP's (v, ω). The filter never reverses the
     direction of travel. The kinematic car's relative degree is 1 through the look-ahead
-    point, so no high-order CBF is needed (the plant has no speed state).
+    point, so no high-order CBF is needed: this plant has no speed state (the car whose
+    speed has inertia is :class:`AckermannHocbf`'s).
 
     Parameters: ``car`` (wheelbase L, steering_max φ_max), ``radius`` [m] of a disc
     holding the car around the rear axle centre, ``lookahead`` [m], ``v_min ≤ v ≤ v_max``.
@@ -685,8 +689,8 @@ class AckermannCbf(CbfModel):
     v_max: float = 0.5
 
     def __post_init__(self):
-        if not isinstance(self.car, Ackermann):
-            raise TypeError(f"car must be an Ackermann; found {type(self.car).__name__}")
+        if not isinstance(self.car, Ackermann) or self.car.has_speed_state:
+            raise TypeError(f'car must be an Ackermann(input="speed"); found {self.car!r}')
         check_positive("radius", self.radius, allow_zero=True)
         check_positive("lookahead", self.lookahead, allow_zero=True)
         _check_speed_range(self.v_min, self.v_max)
@@ -733,6 +737,90 @@ class AckermannCbf(CbfModel):
         G[:, 1, 0] = G[:, 0, 0]
         G[:, 0, 1], G[:, 1, 1] = 1.0, -1.0
         return G, np.zeros((len(x), 2))
+
+
+@dataclass(frozen=True)
+class AckermannHocbf(CbfModel):
+    r"""Car with a speed state (``Ackermann(input="acceleration")``), state
+    ``(x, y, θ, v)``, command ``(a [m/s²], φ [rad])``: a high-order CBF (``alpha1``,
+    ``alpha`` of :class:`CbfConfig`, the rows of :class:`DoubleIntegratorCbf`).
+
+    The barrier point is the rear-axle centre :math:`p = (x, y)`: :math:`\dot p = v e`,
+    :math:`\ddot p = a\,e + v^2 \kappa\, n` with :math:`e = (\cos\theta,
+    \sin\theta)`, :math:`n = (-\sin\theta, \cos\theta)` and the curvature
+    :math:`\kappa = \tan\varphi / L`. That is affine in the QP inputs (a, κ), with no
+    drift, so the relative degree is 2 in both (steering acts through v², and not at all
+    at v = 0, where only braking is left). The box is :math:`|a| \le a_{max}`,
+    :math:`|\kappa| \le \tan\varphi_{max} / L`; the command maps back exactly,
+    φ = arctan(L κ). A point ahead of the axle would make :math:`\ddot p` depend on
+    :math:`\dot\varphi`: a look-ahead is for the kinematic car (:class:`AckermannCbf`).
+
+    Feasibility under bounded deceleration asks for a gentle α₁ (stopping from the
+    closing speed α₁(h) takes α₁(h)² / 2a_max ≤ h), as for the double integrator;
+    otherwise ``RELAXED`` and braking: a = −a_max sign(v), wheels straight. A sampled
+    filter holding that for a period can carry v through 0 by at most a_max·period.
+    Weigh κ lightly (``CbfConfig(weights=(1, 0.002))``: κ spans ±tan φ_max / L, about
+    ±1.9 m⁻¹, and acts through v²): with equal weights the QP prefers braking, and a car
+    driven at an obstacle stops in front of it (the CBF-QP deadlock) instead of steering
+    round (``test_car_with_a_speed_state_hocbf_stays_clear_and_gets_past``).
+
+    Parameters: ``car`` (an ``Ackermann(input="acceleration")``), ``radius`` [m] of a disc
+    holding the car around the rear-axle centre, ``a_max`` [m/s²].
+    """
+
+    car: Ackermann = field(default_factory=lambda: Ackermann(input="acceleration"))
+    radius: float = 0.2
+    a_max: float = 1.0
+
+    state_size = 4
+    relative_degree = 2
+
+    def __post_init__(self):
+        if not (isinstance(self.car, Ackermann) and self.car.has_speed_state):
+            raise TypeError(f'car must be an Ackermann(input="acceleration"); found {self.car!r}')
+        check_positive("radius", self.radius, allow_zero=True)
+        check_positive("a_max", self.a_max)
+
+    @property
+    def margin(self):
+        return self.radius
+
+    @property
+    def _k(self):
+        return math.tan(self.car.steering_max) / self.car.wheelbase
+
+    def bounds(self):
+        return np.array([-self.a_max, -self._k]), np.array([self.a_max, self._k])
+
+    def kinematics(self, x):
+        c, s, v = np.cos(x[:, 2]), np.sin(x[:, 2]), x[:, 3]
+        J = np.empty((len(x), 2, 2))
+        J[:, 0, 0], J[:, 0, 1] = c, -(v**2) * s
+        J[:, 1, 0], J[:, 1, 1] = s, v**2 * c
+        return np.ascontiguousarray(x[:, :2]), J, np.c_[v * c, v * s]
+
+    def admissible(self, command):
+        command = np.array(command, float)
+        limit = self.car.steering_max
+        command[:, 1] = np.minimum(np.maximum(command[:, 1], -limit), limit)
+        return command
+
+    def qp_input(self, x, command):
+        u = self.admissible(command)
+        u[:, 1] = np.tan(u[:, 1]) / self.car.wheelbase
+        return u
+
+    def command(self, x, u, command):
+        out = np.array(u, float)
+        out[:, 1] = np.arctan(self.car.wheelbase * out[:, 1])
+        return self.admissible(out)
+
+    def brake(self, x):
+        v = np.where(np.isfinite(x[:, 3]), x[:, 3], 0.0)
+        return np.c_[-self.a_max * np.sign(v), np.zeros(len(x))]
+
+    def brake_command(self, x):
+        return self.brake(x)
 
 
 @dataclass(frozen=True)
@@ -931,7 +1019,8 @@ class CbfFilter:
         moving = np.asarray(obstacles, float)
         if moving.shape[-1] != size:
             raise ValueError(f"obstacles must have {size} values per state; found {moving.shape}")
-        return np.broadcast_to(moving.reshape(-1, size), (B, size))
+        moving = moving.reshape(-1, size)
+        return moving if len(moving) == B else np.broadcast_to(moving, (B, size))
 
     def rows(self, states, obstacles=None) -> BarrierRows:
         r"""The barrier rows :math:`a u \ge b` of a batch of finite states (B, n), with
@@ -1059,11 +1148,10 @@ class CbfFilter:
                 code,
                 active,
             )
-        command = model.command(xs, u, us)
         admissible = model.admissible(us)
         passed = code == _PASS
-        command[passed] = admissible[passed]
-        unchanged = passed & np.all(admissible == us, axis=1)
+        command = np.where(passed[:, None], admissible, model.command(xs, u, us))
+        unchanged = passed & (admissible == us).all(axis=1)
         status = np.where(unchanged, _PASS, np.maximum(code, _ACTIVE))
         min_barrier = h.min(axis=1) if K else np.full(B, np.inf)
         if not all_valid:

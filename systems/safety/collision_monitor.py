@@ -45,9 +45,6 @@ ACTIONS = ("stop", "slowdown", "approach", "limit")
 _REFINE_ROUNDS = 5  # approach: each round splits the bracketing interval in 16
 _REFINE_SPLIT = 16
 _NO_VERTICES = np.zeros((0, 2))  # the polygon argument of a disc zone
-_FRACTIONS = np.arange(1, _REFINE_SPLIT) / _REFINE_SPLIT  # the refinement's split points
-_FRACTIONS.setflags(write=False)
-_SINC_EPS = np.finfo(float).eps  # what np.sinc puts in place of a zero argument
 
 
 class MonitorStatus(enum.IntEnum):
@@ -398,27 +395,63 @@ def poses_along(pose, command, times) -> np.ndarray:
     return _poses(x, y, theta, float(command[0]), float(command[1]), np.asarray(times, float))
 
 
+@njit(cache=True)
+def _poses_kernel(x, y, theta, v, w, t, out):
+    """:func:`poses_along` of floats and a 1-D float array ``t`` into ``out`` (len(t), 3)."""
+    for i in range(t.shape[0]):
+        half = 0.5 * w * t[i]
+        sinc = math.sin(half) / half if half != 0.0 else 1.0
+        heading = theta + half
+        out[i, 0] = x + v * t[i] * sinc * math.cos(heading)
+        out[i, 1] = y + v * t[i] * sinc * math.sin(heading)
+        out[i, 2] = theta + w * t[i]
+
+
 def _poses(x: float, y: float, theta: float, v: float, w: float, t: np.ndarray) -> np.ndarray:
-    """:func:`poses_along` of floats and a 1-D float array ``t``: C-contiguous (len(t), 3)."""
-    half = 0.5 * w * t
-    arg = np.pi * (half / np.pi)  # np.sinc(half / π), inlined
-    arg = np.where(arg, arg, _SINC_EPS)
-    sinc = np.sin(arg)
-    sinc /= arg
-    chord = v * t
-    chord *= sinc
-    half += theta  # the heading θ + ωt/2
     out = np.empty((t.shape[0], 3))
-    x_, y_, theta_ = out[:, 0], out[:, 1], out[:, 2]
-    np.cos(half, out=x_)
-    x_ *= chord  # chord·cos(heading), then + x: the products and sums of poses_along
-    x_ += x
-    np.sin(half, out=y_)
-    y_ *= chord
-    y_ += y
-    np.multiply(w, t, out=theta_)
-    theta_ += theta
+    _poses_kernel(x, y, theta, v, w, t, out)
     return out
+
+
+@njit(cache=True)
+def _first_hit(radius, Z, reach, circles, edges, offsets, segs, bounds, x, y, theta, v, w, t):
+    """The first index of ``t`` at which the zone moved along (v, ω) touches an obstacle
+    (−1: none)."""
+    poses = np.empty((t.shape[0], 3))
+    _poses_kernel(x, y, theta, v, w, t, poses)
+    out = np.empty((t.shape[0], bounds.shape[0]), np.bool_)
+    _hits_kernel(radius, Z, reach, circles, edges, offsets, segs, bounds, poses, out)
+    for i in range(t.shape[0]):
+        for k in range(bounds.shape[0]):
+            if out[i, k]:
+                return i
+    return -1
+
+
+@njit(cache=True)
+def _contact_time(radius, Z, reach, circles, edges, offsets, segs, bounds, pose, command, times):
+    """:func:`time_to_collision` on the check ``times``: the coarse scan, then
+    ``_REFINE_ROUNDS`` splits of the bracketing interval in ``_REFINE_SPLIT``."""
+    x, y, theta, v, w = pose[0], pose[1], pose[2], command[0], command[1]
+    scene = (radius, Z, reach, circles, edges, offsets, segs, bounds)
+    k = _first_hit(*scene, x, y, theta, v, w, times)
+    if k < 0:
+        return np.inf
+    if k == 0:
+        return 0.0
+    lo, hi = times[k - 1], times[k]
+    ts = np.empty(_REFINE_SPLIT - 1)
+    for _ in range(_REFINE_ROUNDS):
+        for i in range(ts.shape[0]):
+            fraction = (i + 1) / _REFINE_SPLIT
+            ts[i] = lo + (hi - lo) * fraction
+        j = _first_hit(*scene, x, y, theta, v, w, ts)
+        if j >= 0:
+            hi = ts[j]
+            lo = ts[j - 1] if j > 0 else lo
+        else:
+            lo = ts[-1]
+    return lo
 
 
 @functools.lru_cache(maxsize=64)
@@ -434,26 +467,12 @@ def _check_times(horizon: float, step: float) -> np.ndarray:
 
 def _time_to_collision(zone: Zone, scene: _Scene, pose, command, shape=None) -> float:
     times = _check_times(zone.time_before_collision, zone.simulation_time_step)
-    shape = _kernel_shape(zone) if shape is None else shape
-    x, y, theta = (float(p) for p in pose)
-    v, w = float(command[0]), float(command[1])
-    hit = _hits_at(shape, scene, _poses(x, y, theta, v, w, times)).any(axis=1)
-    k = int(np.argmax(hit))
-    if not hit[k]:  # no contact (argmax of all False is 0)
-        return np.inf
-    if k == 0:
-        return 0.0
-    lo, hi = times[k - 1], times[k]
-    for _ in range(_REFINE_ROUNDS):
-        ts = lo + (hi - lo) * _FRACTIONS
-        inner = _hits_at(shape, scene, _poses(x, y, theta, v, w, ts)).any(axis=1)
-        j = int(np.argmax(inner))
-        if inner[j]:
-            hi = ts[j]
-            lo = ts[j - 1] if j > 0 else lo
-        else:
-            lo = ts[-1]
-    return float(lo)
+    radius, Z, reach = _kernel_shape(zone) if shape is None else shape
+    t_c = _contact_time(
+        radius, Z, reach, scene.circles, scene.edges, scene.offsets, scene.segments,
+        scene.bounds, np.asarray(pose, float), np.asarray(command, float), times,
+    )  # fmt: skip
+    return float(t_c)
 
 
 def time_to_collision(zone: Zone, pose, command, obstacles: Obstacles) -> float:
