@@ -275,17 +275,15 @@ class Zone:
 
     def ratio(self, command) -> float:
         """The factor a triggered non-approach zone applies to ``command`` (v, ω)."""
-        if self.action == "stop":
-            return 0.0
-        if self.action == "slowdown":
-            return float(self.slowdown_ratio)
-        v, w = abs(float(command[0])), abs(float(command[1]))
-        ratio = 1.0
-        if v > 0.0:
-            ratio = min(ratio, self.linear_limit / v)
-        if w > 0.0:
-            ratio = min(ratio, self.angular_limit / w)
-        return float(np.clip(ratio, 0.0, 1.0))
+        return float(_zone_ratio(_KINDS[self.action], self._parameters, *map(float, command)))
+
+    @property
+    def _parameters(self) -> np.ndarray:
+        """slowdown_ratio, time_before_collision, linear_limit, angular_limit."""
+        return np.array(
+            [self.slowdown_ratio, self.time_before_collision, self.linear_limit,
+             self.angular_limit],
+        )  # fmt: skip
 
     def intersects(self, obstacles: Obstacles, pose=(0.0, 0.0, 0.0)) -> np.ndarray:
         """Which obstacles (world frame) touch the zone of a robot at ``pose`` (x, y, θ):
@@ -332,13 +330,6 @@ class _Scene:
     @property
     def count(self) -> int:
         return len(self.bounds)
-
-    def clearance(self, xy) -> float:
-        """A lower bound [m] on the distance from the point ``xy`` to every obstacle
-        (+inf when there are none)."""
-        if not len(self.bounds):
-            return np.inf
-        return float((np.hypot(*(self.bounds[:, :2] - xy).T) - self.bounds[:, 2]).min())
 
 
 def _kernel_shape(zone: Zone) -> tuple:
@@ -452,6 +443,67 @@ def _contact_time(radius, Z, reach, circles, edges, offsets, segs, bounds, pose,
         else:
             lo = ts[-1]
     return lo
+
+
+_KINDS = {"stop": 0, "slowdown": 1, "approach": 2, "limit": 3}
+
+
+@njit(cache=True)
+def _zone_ratio(kind, parameters, v, w):
+    """:meth:`Zone.ratio`: stop 0, slowdown its ratio, otherwise (limit) one factor
+    min(1, linear_limit/|v|, angular_limit/|ω|)."""
+    if kind == 0:
+        return 0.0
+    if kind == 1:
+        return parameters[0]
+    ratio = 1.0
+    if v != 0.0:
+        ratio = min(ratio, parameters[2] / abs(v))
+    if w != 0.0:
+        ratio = min(ratio, parameters[3] / abs(w))
+    return min(max(ratio, 0.0), 1.0)
+
+
+@njit(cache=True)
+def _evaluate_kernel(zones, circles, edges, offsets, segs, bounds, pose, command):
+    """:meth:`CollisionMonitor.evaluate` on finite input: (the factor ρ, the acting row of
+    the zone table, −1 for none). ``zones`` = (kinds, radii, vertices, vertex offsets,
+    reaches, parameters (Zone._parameters rows), check times, time offsets), rows in the
+    monitor's order (stop zones first)."""
+    kinds, radii, vertices, vertex_offsets, reaches, parameters, times, time_offsets = zones
+    clearance = np.inf  # a lower bound on every obstacle's distance (bounding circles)
+    for k in range(bounds.shape[0]):
+        d = math.hypot(bounds[k, 0] - pose[0], bounds[k, 1] - pose[1]) - bounds[k, 2]
+        clearance = min(clearance, d)
+    at = np.empty((1, 3))
+    at[0] = pose
+    hit = np.empty((1, bounds.shape[0]), np.bool_)
+    best, acting = 1.0, -1
+    for z in range(kinds.shape[0]):
+        Z = vertices[vertex_offsets[z] : vertex_offsets[z + 1]]
+        reach = reaches[z]
+        if kinds[z] == 2:  # approach: the footprint travels |v|·t in t
+            reach += abs(command[0]) * parameters[z, 1]
+        if clearance > reach:
+            continue
+        if kinds[z] == 2:
+            t_c = _contact_time(
+                radii[z], Z, reaches[z], circles, edges, offsets, segs, bounds, pose, command,
+                times[time_offsets[z] : time_offsets[z + 1]],
+            )  # fmt: skip
+            if not math.isfinite(t_c):
+                continue
+            ratio = min(1.0, t_c / parameters[z, 1])
+        else:
+            _hits_kernel(radii[z], Z, reaches[z], circles, edges, offsets, segs, bounds, at, hit)
+            if not hit.any():
+                continue
+            ratio = _zone_ratio(kinds[z], parameters[z], command[0], command[1])
+        if ratio < best:  # strict: ties keep the zone listed first
+            best, acting = ratio, z
+        if kinds[z] == 0:  # a triggered stop (ratio 0): nothing is more restrictive
+            break
+    return best, acting
 
 
 @functools.lru_cache(maxsize=64)
@@ -594,10 +646,18 @@ class CollisionMonitor(LeafSystem):
         self._order = [k for k, z in enumerate(zones) if z.action == "stop"] + [
             k for k, z in enumerate(zones) if z.action != "stop"
         ]
-        # Per zone, in that order: (index, zone, action, reach, kernel shape).
-        self._checks = tuple(
-            (k, zones[k], zones[k].action, zones[k].reach, _kernel_shape(zones[k]))
-            for k in self._order
+        ordered = [zones[k] for k in self._order]
+        shapes = [_kernel_shape(zone) for zone in ordered]
+        times = [_check_times(z.time_before_collision, z.simulation_time_step) for z in ordered]
+        self._table = (
+            np.array([_KINDS[zone.action] for zone in ordered], np.int64),
+            np.array([radius for radius, _, _ in shapes]),
+            np.ascontiguousarray(np.concatenate([Z for _, Z, _ in shapes]).reshape(-1, 2)),
+            np.cumsum([0] + [len(Z) for _, Z, _ in shapes]).astype(np.int64),
+            np.array([reach for _, _, reach in shapes]),
+            np.array([zone._parameters for zone in ordered]),
+            np.concatenate(times),
+            np.cumsum([0] + [len(t) for t in times]).astype(np.int64),
         )
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._command = self.DeclareVectorInputPort("command", 2)
@@ -641,31 +701,13 @@ class CollisionMonitor(LeafSystem):
         scene = self._scene
         if rows is not None and rows.size:
             scene = scene.with_circles(moving_circles(rows)[0])
-        best, acting = 1.0, -1
-        clearance = scene.clearance(pose[:2])  # a lower bound on every obstacle's distance
-        at_pose = None
-        for k, zone, action, reach, shape in self._checks:
-            if action == "approach":  # the footprint travels |v|·t in t
-                reach += abs(v) * zone.time_before_collision
-            if clearance > reach:
-                continue
-            if action == "approach":
-                t_c = _time_to_collision(zone, scene, pose, command, shape)
-                if not math.isfinite(t_c):
-                    continue
-                ratio = min(1.0, t_c / zone.time_before_collision)
-            else:
-                if at_pose is None:
-                    at_pose = np.array([[x, y, theta]])
-                if not _hits_at(shape, scene, at_pose).any():
-                    continue
-                ratio = zone.ratio(command)
-            if ratio < best:  # strict: ties keep the zone listed first
-                best, acting = ratio, k
-            if action == "stop":  # triggered (ratio 0): nothing is more restrictive
-                break
-        if acting < 0:
+        best, row = _evaluate_kernel(
+            self._table, scene.circles, scene.edges, scene.offsets, scene.segments, scene.bounds,
+            pose, command,
+        )  # fmt: skip
+        if row < 0:
             return command.copy(), MonitorStatus.CLEAR, -1
+        acting = self._order[row]
         return best * command, _STATUS[self.zones[acting].action], acting
 
     def _update(self, context, state):
