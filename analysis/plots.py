@@ -1,4 +1,5 @@
-"""Figures of a loop analysis: pole map, closed-loop response, Bode and Nyquist."""
+"""Figures of a loop analysis: pole map, closed-loop response, Bode and Nyquist, the basin
+of attraction (a slice with the SOS set, the rays) and trajectories from its edge."""
 
 from __future__ import annotations
 
@@ -95,5 +96,56 @@ def bode_nyquist(A, B, C, D, period):
     nyq.legend()
     for ax in (mag, phase, nyq):
         ax.grid(True)
+    fig.tight_layout()
+    return fig
+
+
+def _ellipse_slice(P, level, axes, points: int = 400):
+    """Boundary (points, 2) of {δx : δxᵀPδx ≤ ρ} in the plane of ``axes`` through x_op."""
+    sub = P[np.ix_(axes, axes)] / level
+    L = np.linalg.cholesky(sub)
+    angle = np.linspace(0, 2 * np.pi, points)
+    return np.linalg.solve(L.T, np.vstack([np.cos(angle), np.sin(angle)])).T
+
+
+def basin_figure(report: dict, names):
+    """The sampled basin's slice (converged / not) with the SOS certificate's ellipse in
+    the same plane, and the ray half-widths along every axis (sampled vs certified)."""
+    image = report["arrays"]["slice"]
+    i, j = image["axes"]
+    sos, sampled = report["sos"], report["sampled"]
+    x_op = np.asarray(sos["x_op"])
+    fig, (ax, bars) = plt.subplots(1, 2, figsize=(11, 4.5), width_ratios=[1.2, 1])
+    a, b = image["a"] + x_op[i], image["b"] + x_op[j]
+    ax.pcolormesh(a, b, image["converged"], cmap="Greens", vmin=-0.5, vmax=1.5, shading="auto")
+    boundary = _ellipse_slice(np.asarray(sos["lyapunov_matrix"]), sos["level"], [i, j])
+    ax.plot(boundary[:, 0] + x_op[i], boundary[:, 1] + x_op[j], "m-", lw=2, label="SOS set")
+    ax.plot(x_op[i], x_op[j], "k+", ms=10)
+    ax.set(xlabel=names[i], ylabel=names[j], title="Basin slice (green: converges)")
+    ax.legend(loc="upper right")
+    n = len(x_op)
+    k = np.arange(n)
+    plus, minus = np.asarray(sampled["ray_halfwidths"]["plus"]), sampled["ray_halfwidths"]["minus"]
+    bars.bar(k - 0.2, plus, 0.2, label="sampled, +axis")
+    bars.bar(k, minus, 0.2, label="sampled, −axis")
+    bars.bar(k + 0.2, sos["half_widths"], 0.2, label="certified (SOS)")
+    bars.set_xticks(k, names, rotation=20)
+    bars.set(ylabel="half-width [state units]", title="Along each axis from x_op")
+    bars.legend()
+    bars.grid(True, axis="y")
+    fig.tight_layout()
+    return fig
+
+
+def boundary_trajectories(t, trajectories, index: int, x_op_value: float, name: str, labels):
+    """State ``index`` along trajectories started just inside and just outside the
+    sampled basin's boundary."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for path, label in zip(trajectories, labels, strict=True):
+        ax.plot(t, path[:, index] - x_op_value, label=label)
+    ax.axhline(0.0, color="k", ls=":", lw=1)
+    ax.set(xlabel="t [s]", ylabel=f"{name} − operating point", title="From the basin's edge")
+    ax.grid(True)
+    ax.legend()
     fig.tight_layout()
     return fig

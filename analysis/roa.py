@@ -2,7 +2,8 @@ r"""Regions of attraction of a saturated state-feedback loop: certified by sums 
 (SOS) on the loop's Taylor polynomial, and sampled on the true nonlinear loop.
 
 **Certified.** In deviation coordinates :math:`\delta x = x - x_{op}` the loop
-:math:`\dot x = f(x, \mathrm{sat}(u_{op} - K\delta x))` is split into the pieces where
+:math:`\dot x = f(x, \mathrm{sat}(u_{op} - K\delta x))` (a
+:class:`~modelfirst.systems.batch.StateFeedbackLaw`) is split into the pieces where
 each input is below, within or above its limits; on each piece the dynamics are a
 polynomial :math:`f_i(\delta x)` (Taylor to ``taylor_degree``) and the piece is
 :math:`\{g_{ij}(\delta x) \ge 0\}` (linear). The set :math:`\Omega_\rho = \{V \le \rho\}`
@@ -60,12 +61,15 @@ from pydrake.symbolic import (
     Variables,
 )
 
+from modelfirst.analysis.montecarlo import concatenate_chunks, run_chunks
+from modelfirst.systems.batch import StateFeedbackLaw, simulate_batch
 from modelfirst.systems.validation import as_matrix, check_positive
 
 __all__ = [
     "PolynomialLoop",
-    "SaturatedFeedback",
+    "RoaSpec",
     "SosCertificate",
+    "basin_report",
     "basin_slice",
     "certified_roa",
     "polynomial_loop",
@@ -80,47 +84,6 @@ _SMALL = 1e-12  # Taylor coefficients below this are round-off (sin π, cos π/2
 
 
 @dataclass(frozen=True, eq=False)
-class SaturatedFeedback:
-    r"""The law :math:`u = \mathrm{clip}(u_{op} - K(x - x_{op}), u_{min}, u_{max})`.
-
-    ``K`` (m, n); ``x_op`` (n,), ``u_op`` (m,) an equilibrium of the plant; ``u_min``,
-    ``u_max`` (m,) [the input's units], ±inf for no limit, ``u_min < u_op < u_max``.
-    """
-
-    K: np.ndarray
-    x_op: np.ndarray
-    u_op: np.ndarray
-    u_min: np.ndarray | float = -np.inf
-    u_max: np.ndarray | float = np.inf
-
-    def __post_init__(self):
-        K = np.atleast_2d(np.asarray(self.K, float))
-        m, n = K.shape
-        object.__setattr__(self, "K", as_matrix("K", K, (m, n)))
-        for name, size in (("x_op", n), ("u_op", m)):
-            value = np.asarray(getattr(self, name), float).reshape(-1)
-            if value.shape != (size,) or not np.all(np.isfinite(value)):
-                raise ValueError(f"{name} must hold {size} finite values; found {value}")
-            object.__setattr__(self, name, value)
-        for name in ("u_min", "u_max"):
-            value = np.broadcast_to(np.asarray(getattr(self, name), float), (m,)).copy()
-            if np.any(np.isnan(value)):
-                raise ValueError(f"{name} must not be NaN; found {value}")
-            object.__setattr__(self, name, value)
-        if not np.all((self.u_min < self.u_op) & (self.u_op < self.u_max)):
-            raise ValueError(
-                f"the operating input must be strictly inside the limits: u_min {self.u_min}, "
-                f"u_op {self.u_op}, u_max {self.u_max}"
-            )
-
-    def __call__(self, x):
-        """u for a batch of states (B, n) -> (B, m) (or one state (n,) -> (m,))."""
-        x = np.asarray(x, float)
-        u = self.u_op - (x - self.x_op) @ self.K.T
-        return np.clip(u, self.u_min, self.u_max)
-
-
-@dataclass(frozen=True, eq=False)
 class PolynomialLoop:
     """A closed loop as polynomial pieces in deviation coordinates ``x`` (symbolic
     variables): ``pieces`` = tuple of (f (n,) polynomial Expressions, g tuple of linear
@@ -131,13 +94,21 @@ class PolynomialLoop:
     A: np.ndarray
 
 
-def polynomial_loop(model, law: SaturatedFeedback, taylor_degree: int = 3) -> PolynomialLoop:
+def polynomial_loop(model, law: StateFeedbackLaw, taylor_degree: int = 3) -> PolynomialLoop:
     r"""The loop ``model`` (a :class:`~modelfirst.systems.plants.PlantModel`, continuous)
-    under ``law`` as :class:`PolynomialLoop` pieces: for each input, the regimes
-    below / within / above its limits (one regime when it has none), the dynamics Taylor
-    expanded to ``taylor_degree`` about :math:`\delta x = 0` in every piece."""
+    under ``law`` (its continuous form: a ``period`` is ignored) as
+    :class:`PolynomialLoop` pieces: for each input, the regimes below / within / above its
+    limits (one regime when it has none), the dynamics Taylor expanded to
+    ``taylor_degree`` about :math:`\delta x = 0` in every piece."""
     if getattr(model, "period", None) is not None:
         raise ValueError("polynomial_loop needs a continuous-time model; found a discrete one")
+    if not isinstance(law, StateFeedbackLaw):
+        raise TypeError(f"law must be a StateFeedbackLaw; found {type(law).__name__}")
+    if not np.all((law.u_min < law.u_op) & (law.u_op < law.u_max)):
+        raise ValueError(
+            f"the operating input must be strictly inside the limits: u_min {law.u_min}, "
+            f"u_op {law.u_op}, u_max {law.u_max}"
+        )
     if isinstance(taylor_degree, bool) or not isinstance(taylor_degree, int) or taylor_degree < 1:
         raise ValueError(f"taylor_degree must be an int >= 1; found {taylor_degree!r}")
     n, m = law.K.shape[1], law.K.shape[0]
@@ -362,7 +333,7 @@ def _initial_matrix(loop: PolynomialLoop, lyapunov) -> np.ndarray:
 
 def certified_roa(
     model,
-    law: SaturatedFeedback,
+    law: StateFeedbackLaw,
     *,
     lyapunov=None,
     taylor_degree: int = 3,
@@ -524,3 +495,151 @@ def basin_slice(converged, x_op, axes, extents, resolution: int = 41) -> dict:
     states[:, j] += Bm.ravel()
     ok = np.asarray(converged(states), bool).reshape(A.shape)
     return {"axes": (int(i), int(j)), "a": a, "b": b, "converged": ok}
+
+
+# --- one loop's basin report ----------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class RoaSpec:
+    """A loop whose region of attraction is studied (``modelfirst analyze NAME --roa``).
+
+    ``model`` a continuous :class:`~modelfirst.systems.plants.PlantModel`; ``law`` the
+    :class:`~modelfirst.systems.batch.StateFeedbackLaw` closing it (its limits are the
+    saturation; a ``period`` samples it in simulation, the certificate is for its
+    continuous form); ``lyapunov`` the first SOS candidate's matrix (the LQR's S; None:
+    the Lyapunov equation's); ``duration`` [s] and ``dt`` [s] of each simulation;
+    ``tolerance`` (a number or (n,), state units): converged when the final state is this
+    close to ``x_op``; ``box`` (n,) half-widths about ``x_op`` of the sampled box (and the
+    rays' reach); ``slice_axes`` the two states of the 2-D slice; ``names`` the states'
+    labels with units.
+    """
+
+    model: object
+    law: StateFeedbackLaw
+    box: np.ndarray
+    lyapunov: np.ndarray | None = None
+    duration: float = 10.0
+    dt: float = 1e-3
+    tolerance: object = 0.05
+    slice_axes: tuple = (0, 1)
+    names: tuple = ()
+
+    def converged(self, states) -> np.ndarray:
+        """(B,) bool: the true nonlinear loop from each state (B, n) ends within
+        ``tolerance`` of ``x_op`` (:func:`~modelfirst.systems.batch.simulate_batch`)."""
+        result = simulate_batch(self.model, self.law, states, self.duration, self.dt)
+        return result.converged(self.law.x_op, self.tolerance, wrap=self.law.wrap)
+
+    def trajectories(self, states, record_every: int = 10):
+        """The loop's (t (K,), states (B, K, n)) from ``states``."""
+        result = simulate_batch(
+            self.model, self.law, states, self.duration, self.dt, record_every=record_every
+        )
+        return result.t, result.trajectory
+
+
+def _converged_chunk(seed, first, count, spec: RoaSpec, states) -> np.ndarray:
+    """:func:`~modelfirst.analysis.montecarlo.run_chunks`' chunk: ``spec.converged`` on
+    ``states[first : first + count]`` (deterministic: the seed is not used)."""
+    return spec.converged(states[first : first + count])
+
+
+def _chunked(spec: RoaSpec, states, executor, chunk: int = 256) -> np.ndarray:
+    """``spec.converged`` over ``states`` in chunks on ``executor`` (None: here)."""
+    states = np.ascontiguousarray(states, float)
+    if executor is None:
+        return spec.converged(states)
+    parts = run_chunks(
+        _converged_chunk, len(states), chunk_size=chunk, seed=0, executor=executor,
+        args=(spec, states),
+    )  # fmt: skip
+    return concatenate_chunks(parts)
+
+
+def basin_report(
+    spec: RoaSpec,
+    *,
+    samples: int = 2000,
+    seed: int = 0,
+    executor=None,
+    iterations: int = 30,
+    progress: Callable[[float, str], None] | None = None,
+) -> dict:
+    r"""Certified and sampled regions of attraction of one loop, and their consistency.
+
+    Returns ``{"sos": {...}, "sampled": {...}, "consistent": bool}`` (JSON-ready, the
+    keys of ``modelfirst analyze --roa --json``) plus ``"arrays"`` for figures (the
+    samples, the slice image, boundary points). ``sos``: ``level``, ``lyapunov_matrix``,
+    ``x_op``, ``half_widths``, ``initial_half_widths``, ``sos_time_s``, ``iterations``,
+    ``validated_samples`` (samples/4 seeded states inside the certified set, simulated
+    on the true loop) and ``validation_failures``. ``sampled``: ``samples`` in the box,
+    ``converged_fraction`` with its 95 % ``confidence_interval``, ``ray_halfwidths``
+    along ±each axis (bisection, out to the box or 1.1 × the certified half-width,
+    whichever is further; a ray that converges at its end reports that end).
+    ``consistent``: no validation failure and every certified half-width within the
+    sampled one. ``executor`` (a
+    ``concurrent.futures.Executor``) runs the simulations in chunks."""
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 4:
+        raise ValueError(f"samples must be an int >= 4; found {samples!r}")
+
+    def step(fraction, label):
+        if progress is not None:
+            progress(fraction, label)
+
+    converged = lambda states: _chunked(spec, states, executor)  # noqa: E731
+    certificate = certified_roa(
+        spec.model,
+        spec.law,
+        lyapunov=spec.lyapunov,
+        iterations=iterations,
+        progress=lambda f, label: step(0.6 * f, label),
+    )
+    step(0.6, "validating the certificate")
+    check = validate(certificate, converged, max(samples // 4, 1), seed)
+    step(0.7, "sampling the basin")
+    x_op, box = spec.law.x_op, np.asarray(spec.box, float)
+    sampled = sampled_fraction(converged, x_op - box, x_op + box, samples, seed + 1)
+    step(0.85, "rays")
+    n = len(x_op)
+    directions = np.vstack([np.eye(n), -np.eye(n)])
+    reach = np.maximum(box, 1.1 * certificate.half_widths)  # rays go past the certificate
+    rays = ray_halfwidths(converged, x_op, directions, np.tile(reach, 2))
+    step(0.95, "slice")
+    i, j = spec.slice_axes
+    plane = np.linalg.inv(certificate.lyapunov_matrix[np.ix_([i, j], [i, j])])
+    extent = np.maximum(box[[i, j]], 1.1 * np.sqrt(certificate.level * np.diag(plane)))
+    image = basin_slice(converged, x_op, (i, j), extent)  # the certificate's slice inside
+    widths = np.minimum(rays[:n], rays[n:])
+    consistent = check["validation_failures"] == 0 and bool(
+        np.all(certificate.half_widths <= widths * (1 + 1e-9))
+    )
+    step(1.0, "basin report")
+    return {
+        "sos": {
+            "level": certificate.level,
+            "lyapunov_matrix": certificate.lyapunov_matrix.tolist(),
+            "x_op": x_op.tolist(),
+            "half_widths": certificate.half_widths.tolist(),
+            "initial_half_widths": certificate.initial_half_widths.tolist(),
+            "taylor_degree": certificate.taylor_degree,
+            "iterations": certificate.iterations,
+            "sos_time_s": certificate.sos_time_s,
+            "validated_samples": check["validated_samples"],
+            "validation_failures": check["validation_failures"],
+        },
+        "sampled": {
+            "samples": sampled["samples"],
+            "converged_fraction": sampled["converged_fraction"],
+            "confidence_interval": sampled["confidence_interval"],
+            "ray_halfwidths": {"plus": rays[:n].tolist(), "minus": rays[n:].tolist()},
+        },
+        "consistent": consistent,
+        "certificate": certificate,
+        "arrays": {
+            "sample_states": sampled["states"],
+            "sample_converged": sampled["converged"],
+            "validation_failures": check["failures"],
+            "slice": image,
+        },
+    }

@@ -78,10 +78,110 @@ def _simulation_rate(system, x0, t_final=2.0, step=1e-3) -> float:
     return t_final / median_seconds(run, repeat=3)
 
 
+def _numpy_lqr_batch(model, K, x_op, u_max, x0, steps: int, dt: float) -> np.ndarray:
+    """The baseline of :func:`~modelfirst.systems.batch.simulate_batch`: the same RK4 of
+    the same saturated feedback, in plain numpy over the whole batch (``model.dynamics``)."""
+
+    def closed_loop(x):
+        return model.dynamics(x, np.clip((x_op - x) @ K.T, -u_max, u_max))
+
+    x = np.array(x0, float)
+    for _ in range(steps):
+        k1 = closed_loop(x)
+        k2 = closed_loop(x + 0.5 * dt * k1)
+        k3 = closed_loop(x + 0.5 * dt * k2)
+        k4 = closed_loop(x + dt * k3)
+        x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+def _drake_lqr_rate(model, K, x_op, u_max, x0, t_final: float, step: float) -> float:
+    """Closed-loop simulations per wall second, one at a time: ``Plant(model)`` +
+    ``StateFeedback`` in Drake's ``Simulator``, fixed-step RK3 (pydrake has no RK4)."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from modelfirst.systems.controllers import StateFeedback
+    from modelfirst.systems.plants import set_plant_state
+
+    def run():
+        for x in x0:
+            builder = DiagramBuilder()
+            plant = builder.AddSystem(Plant(model))
+            control = builder.AddSystem(StateFeedback(K, x_ref=x_op, u_max=u_max))
+            builder.Connect(plant.GetOutputPort("state"), control.GetInputPort("state"))
+            builder.Connect(control.GetOutputPort("control"), plant.get_input_port())
+            diagram = builder.Build()
+            context = diagram.CreateDefaultContext()
+            set_plant_state(plant, context, x)
+            simulator = Simulator(diagram, context)
+            integrator = simulator.get_mutable_integrator()
+            integrator.set_fixed_step_mode(True)
+            integrator.set_maximum_step_size(step)
+            simulator.AdvanceTo(t_final)
+
+    return len(x0) / median_seconds(run, repeat=1)
+
+
+def _batch_rows(session: Session) -> list[dict]:
+    """Pendulum LQR with |u| ≤ u_max, 5 s at 1 ms: compiled batch vs numpy batch vs one
+    Drake simulation at a time."""
+    from modelfirst.analysis.design import lqr
+    from modelfirst.analysis.linear import linearize
+    from modelfirst.systems.batch import StateFeedbackLaw, simulate_batch
+    from modelfirst.systems.plants import Pendulum
+
+    model = Pendulum()
+    upright = model.upright()
+    linear = linearize(Plant(model), upright.x, upright.u)
+    K, _ = lqr(linear.A(), linear.B(), np.diag([10.0, 1.0]), np.eye(1))
+    u_max, duration, dt = 5.0, 5.0, 1e-3
+    steps = round(duration / dt)
+    law = StateFeedbackLaw(K, x_op=upright.x, u_min=-u_max, u_max=u_max)
+    rng = np.random.default_rng(0)
+    batch = 20_000
+    x0 = np.column_stack([np.pi + rng.uniform(-1.0, 1.0, batch), rng.uniform(-1.0, 1.0, batch)])
+    simulate_batch(model, law, x0[:8], dt, dt)  # compile (about a second), not timed
+    compiled_s = median_seconds(lambda: simulate_batch(model, law, x0, duration, dt), repeat=3)
+    session.progress(0.85, "bench plants")
+    result = simulate_batch(model, law, x0, duration, dt)
+    small = 2048
+    start = time.perf_counter()  # one run: seconds long, nothing to warm up
+    numpy_x = _numpy_lqr_batch(model, K, upright.x, u_max, x0[:small], steps, dt)
+    numpy_s = time.perf_counter() - start
+    session.progress(0.9, "bench plants")
+    drake_rate = _drake_lqr_rate(model, K, upright.x, u_max, x0[:2], duration, dt)
+    compiled_rate, numpy_rate = batch / compiled_s, small / numpy_s
+    case = f"pendulum LQR, |u| ≤ {u_max:g} N·m, 5 s at 1 ms, {batch} initial states"
+    return [
+        {
+            "case": case,
+            "ours": "simulate_batch (compiled RK4, numba, every core)",
+            "ours_sims_per_s": compiled_rate,
+            "baseline": f"the same RK4 in plain numpy ({small} states at once)",
+            "baseline_sims_per_s": numpy_rate,
+            "speedup": compiled_rate / numpy_rate,
+            "max_state_difference": float(np.abs(result.x[:small] - numpy_x).max()),
+            "converged_fraction_within_1e-6": float(
+                result.converged(upright.x, 1e-6, wrap=(0,)).mean()
+            ),
+        },
+        {
+            "case": case,
+            "ours": "simulate_batch (compiled RK4, numba, every core)",
+            "ours_sims_per_s": compiled_rate,
+            "baseline": "Drake Simulator, Plant + StateFeedback, one at a time "
+            "(fixed-step RK3: pydrake has no RK4)",
+            "baseline_sims_per_s": drake_rate,
+            "speedup": compiled_rate / drake_rate,
+        },
+    ]
+
+
 @benchmark("plants")
 def bench_plants(session: Session) -> dict:
-    """Cart-pole: vectorised dynamics vs per-state LeafSystem calls; simulation rate
-    of the Python ``Plant`` vs a C++ ``SymbolicVectorSystem`` of the same dynamics."""
+    """Cart-pole: vectorised dynamics vs per-state LeafSystem calls; simulation rate of
+    the Python ``Plant`` vs a C++ ``SymbolicVectorSystem`` of the same dynamics and vs
+    ``Plant(model, backend="symbolic")``; batch closed-loop simulations of the pendulum."""
     model = CartPole()
     rng = np.random.default_rng(0)
     n = 10_000
@@ -107,8 +207,11 @@ def bench_plants(session: Session) -> dict:
     x0 = np.array([0.0, 0.5, 0.0, 0.0])
     rate_python = _simulation_rate(plant, x0)
     rate_symbolic = _simulation_rate(symbolic, x0)
-    session.progress(0.8, "bench plants")
+    rate_backend = _simulation_rate(Plant(model, backend="symbolic"), x0)
+    session.progress(0.7, "bench plants")
     cascade = _cascade_rates()
+    session.progress(0.8, "bench plants")
+    batch_rows = _batch_rows(session)
     session.progress(1.0, "bench plants")
     rows = [
         {
@@ -128,6 +231,14 @@ def bench_plants(session: Session) -> dict:
             "ratio": rate_python / rate_symbolic,
         },
         {
+            "case": "cart-pole simulation, fixed-step RK3 at 1 ms",
+            "ours": 'Plant(model, backend="symbolic") (C++ Diagram, same ports)',
+            "ours_sim_s_per_s": rate_backend,
+            "baseline": 'Plant(model) (backend="python")',
+            "baseline_sim_s_per_s": rate_python,
+            "speedup": rate_backend / rate_python,
+        },
+        {
             "case": "differential drive, wheel-speed PI at 1/1024 s on DC motors, "
             "command held every 1/64 s",
             "ours": "CascadedDiffDrive (one event per command, the inner loop compiled)",
@@ -138,6 +249,7 @@ def bench_plants(session: Session) -> dict:
             "speedup": cascade[0] / cascade[1],
             "max_pose_difference_m": cascade[2],
         },
+        *batch_rows,
     ]
     return {"benchmark": "plants", "rows": rows}
 
@@ -787,6 +899,81 @@ def bench_safety(session: Session) -> dict:
             )
     session.progress(1.0, "bench safety")
     return {"benchmark": "safety", "rows": rows}
+
+
+def _drake_roa(loop, S) -> tuple[float, np.ndarray]:
+    """Drake's ``RegionOfAttraction`` on the loop's unsaturated Taylor piece with the fixed
+    candidate δxᵀSδx: (seconds, half-widths of {V ≤ 1} along each axis)."""
+    from pydrake.systems.analysis import RegionOfAttraction, RegionOfAttractionOptions
+
+    f, _, _ = loop.pieces[0]
+    system = SymbolicVectorSystem(state=loop.x, dynamics=f)
+    options = RegionOfAttractionOptions()
+    with np.errstate(invalid="ignore"):  # numpy's flags on object arrays mean nothing here
+        options.lyapunov_candidate = loop.x @ S @ loop.x
+    options.state_variables = loop.x
+    start = time.perf_counter()
+    V = RegionOfAttraction(system, system.CreateDefaultContext(), options)
+    spent = time.perf_counter() - start
+    widths = []
+    for i in range(len(loop.x)):  # V is quadratic: V(t eᵢ) = V(eᵢ) t²
+        at = {v: float(k == i) for k, v in enumerate(loop.x)}
+        widths.append(1.0 / np.sqrt(V.Evaluate(at)))
+    return spent, np.array(widths)
+
+
+@benchmark("roa")
+def bench_roa(session: Session) -> dict:
+    """Regions of attraction of the saturated LQR on the cart-pole (|u| ≤ 10 N, Q = I,
+    R = 1; ``cartpole-lqr``) and the pendulum (|u| ≤ 3 N m; ``pendulum-swingup``'s catch):
+    our SOS level of the fixed LQR candidate, with the saturation pieces, and after the
+    alternations, against Drake's ``RegionOfAttraction`` with the same fixed candidate on
+    the unsaturated Taylor loop, measured in the same run; the certified θ half-width
+    against the sampled one (bisection along +θ with ``simulate_batch``)."""
+    from modelfirst.analysis.design import lqr
+    from modelfirst.analysis.linear import linearize
+    from modelfirst.analysis.roa import RoaSpec, certified_roa, polynomial_loop, ray_halfwidths
+    from modelfirst.systems.batch import StateFeedbackLaw
+    from modelfirst.systems.plants import Pendulum
+
+    rows = []
+    cases = [
+        (Pendulum(), np.diag([10.0, 1.0]), 3.0, 0, 0.01),
+        (CartPole(), np.eye(4), 10.0, 1, [np.inf, 0.05, np.inf, 0.1]),
+    ]
+    for k, (model, Q, u_max, theta, tolerance) in enumerate(cases):
+        eq = model.upright()
+        linear = linearize(Plant(model), eq.x, eq.u)
+        K, S = lqr(linear.A(), linear.B(), Q, np.eye(1))
+        law = StateFeedbackLaw(K, eq.x, eq.u, -u_max, u_max, wrap=(theta,))
+        drake_s, drake_widths = _drake_roa(
+            polynomial_loop(model, StateFeedbackLaw(K, eq.x, eq.u)), S
+        )
+        start = time.perf_counter()
+        fixed = certified_roa(model, law, lyapunov=S, iterations=0)
+        fixed_s = time.perf_counter() - start
+        grown = certified_roa(model, law, lyapunov=S)
+        spec = RoaSpec(model, law, box=np.full(len(eq.x), 1.0), lyapunov=S, tolerance=tolerance)
+        direction = np.eye(len(eq.x))[theta : theta + 1]
+        sampled = float(ray_halfwidths(spec.converged, eq.x, direction, 1.5)[0])
+        rows.append(
+            {
+                "case": f"{type(model).__name__} LQR, |u| ≤ {u_max:g}: θ half-width certified",
+                "ours": "fixed LQR candidate, saturation pieces (S-procedure), bisection",
+                "ours_s": fixed_s,
+                "ours_theta_rad": float(fixed.half_widths[theta]),
+                "alternations": grown.iterations,
+                "alternated_s": grown.sos_time_s,
+                "alternated_theta_rad": float(grown.half_widths[theta]),
+                "sampled_theta_rad": sampled,
+                "certified_over_sampled": float(grown.half_widths[theta]) / sampled,
+                "baseline": "Drake RegionOfAttraction, the same fixed candidate, no saturation",
+                "baseline_s": drake_s,
+                "baseline_theta_rad": float(drake_widths[theta]),
+            }
+        )
+        session.progress((k + 1) / len(cases), "bench roa")
+    return {"benchmark": "roa", "rows": rows}
 
 
 @benchmark("hw")

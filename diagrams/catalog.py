@@ -33,6 +33,7 @@ class Entry:
     parameters: Any = field(default_factory=dict)
     kind: str = "run"
     analyze: bool = False
+    roa: bool = False  # a region-of-attraction loop (``modelfirst analyze NAME --roa``)
     vehicle: str | None = None  # kind "hw": the vehicle profile (rover, copter, motor)
     board_options: tuple[str, ...] = ()  # parameters the simulated board takes too (hw)
 
@@ -52,6 +53,7 @@ BENCHMARKS = {
     "planners": "grid A* vs scipy Dijkstra and heapq A*; OMPL sampling planners",
     "mpc": "MPC QP solvers (ours, daqp, proxsuite, OSQP, Clarabel) on one closed loop's QPs",
     "safety": "pure pursuit, CBF filter (vs OSQP, Clarabel), DWA steps; nav-grid-20 speed",
+    "roa": "SOS regions of attraction (ours, alternations) vs Drake's RegionOfAttraction",
     "hw": "MAVLink bridge step and loop jitter in the paced loop vs a pymavlink round trip",
     "cli": "start-up of modelfirst --help and list vs importing pydrake.systems.framework",
 }
@@ -323,6 +325,7 @@ SCENARIOS: tuple[Entry, ...] = (
         "cartpole-lqr",
         module="control",
         analyze=True,
+        roa=True,
         description=(
             "Challenge ★★ (1): LQR designed on the linearised cart-pole, applied to the nonlinear"
             " plant with |u| ≤ u_max; the largest initial angle it recovers, by bisection."
@@ -391,6 +394,8 @@ SCENARIOS: tuple[Entry, ...] = (
     Entry(
         "pendulum-swingup",
         module="optimal",
+        analyze=True,
+        roa=True,
         description=(
             "Challenge ★★★ (3): a pendulum with a torque too weak to lift it (u_max < m g l) "
             "pumps energy, u = sat(k (E_top − E) θ̇), then an LQR catches it near the top "
@@ -402,6 +407,8 @@ SCENARIOS: tuple[Entry, ...] = (
     Entry(
         "cartpole-swingup",
         module="optimal",
+        analyze=True,
+        roa=True,
         description=(
             "Challenge ★★★ (3): the cart-pole swung up by the course's energy law on the cart "
             "acceleration, a = k (E − E_top) θ̇ cos θ (partial feedback linearisation), then LQR."
@@ -762,8 +769,9 @@ SCENARIOS: tuple[Entry, ...] = (
         module="safety",
         description=(
             "1000 seeded random worlds (circles) with random nominal commands, with and without "
-            "the CBF filter (batch form, unicycle in numpy), in parallel processes with a "
-            "progress bar: no collision with the filter."
+            "the CBF filter (batch form, unicycle in numpy), in parallel processes or on a Dask "
+            "cluster (executor=dask, or dask=tcp://HOST:PORT for a running scheduler) with a "
+            "progress bar; identical results on any executor: no collision with the filter."
         ),
         metrics=(
             "worlds",
@@ -772,7 +780,14 @@ SCENARIOS: tuple[Entry, ...] = (
             "min_clearance_m",
             "relaxed_steps",
         ),
-        parameters={"worlds": 1000, "obstacles": 8, "steps": 400, "seed": 0, "workers": 2},
+        parameters={
+            "worlds": 1000,
+            "obstacles": 8,
+            "steps": 400,
+            "seed": 0,
+            "workers": 2,
+            "executor": "process",  # analysis.montecarlo.make_executor spec
+        },
     ),
     Entry(
         "rover-nav",

@@ -38,6 +38,19 @@ def _print_analysis(payload):
             f"  margins: gain {_number(m['gain_db'])} dB, phase {_number(m['phase_deg'])} deg, "
             f"delay {_number(m['delay_s'])} s"
         )
+    if "roa" in payload:
+        sos, sampled = payload["roa"]["sos"], payload["roa"]["sampled"]
+        low, high = sampled["confidence_interval"]
+        print(
+            f"  SOS set: half-widths {[round(w, 4) for w in sos['half_widths']]} "
+            f"({sos['iterations']} alternations, {sos['sos_time_s']:.1f} s); "
+            f"{sos['validation_failures']} of {sos['validated_samples']} samples inside fail"
+        )
+        print(
+            f"  sampled: {sampled['converged_fraction']:.3f} of {sampled['samples']} converge "
+            f"(95 % {low:.3f}–{high:.3f}); rays + {sampled['ray_halfwidths']['plus']}"
+        )
+        print(f"  consistent={payload['roa']['consistent']}")
 
 
 def _print_bench(payload):
@@ -135,6 +148,21 @@ def _parser():
         if name in ("run", "plan"):
             p.add_argument(
                 "--meshcat", action="store_true", help="serve Meshcat live (prints the URL)"
+            )
+        if name == "analyze":
+            p.add_argument(
+                "--roa",
+                action="store_true",
+                help="regions of attraction: the SOS certificate and the sampled basin",
+            )
+            p.add_argument(
+                "--samples", type=int, default=2000, help="--roa: sampled initial states"
+            )
+            p.add_argument(
+                "--executor",
+                default="process",
+                metavar="SPEC",
+                help="--roa: serial, process[=N], dask[=N] or dask=tcp://HOST:PORT",
             )
     p_hw = sub.add_parser("hw", help="run a scenario through the MAVLink bridge (real time)")
     p_hw.add_argument("name")
@@ -301,7 +329,14 @@ def main(argv=None) -> int:
             )
             printer = _print_run
         elif args.command == "analyze":
-            payload, _ = analyze_command(args.name, args.set, out=args.out)
+            payload, _ = analyze_command(
+                args.name,
+                args.set,
+                out=args.out,
+                roa=args.roa,
+                samples=args.samples,
+                executor=args.executor,
+            )
             printer = _print_analysis
         else:
             payload, _ = bench_command(args.name, out=args.out)

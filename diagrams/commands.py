@@ -17,9 +17,18 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from modelfirst.analysis.loops import LinearLoop, analyze, critical_delay
-from modelfirst.analysis.plots import bode_nyquist, closed_loop_response, pole_map, response_figure
+from modelfirst.analysis.montecarlo import make_executor
+from modelfirst.analysis.plots import (
+    basin_figure,
+    bode_nyquist,
+    boundary_trajectories,
+    closed_loop_response,
+    pole_map,
+    response_figure,
+)
 from modelfirst.analysis.report import to_jsonable, write_report
 from modelfirst.analysis.response import step_metrics
+from modelfirst.analysis.roa import basin_report
 from modelfirst.diagrams.benchmarks import get_benchmark
 from modelfirst.diagrams.registry import ScenarioResult, get_scenario, scenarios
 from modelfirst.systems.simulation import Session
@@ -257,12 +266,18 @@ def hw_command(
     return _finish(payload, out, result.figures)
 
 
-def analyze_command(name, pairs=(), *, out=None):
-    """``modelfirst analyze``: poles, PBH ranks, margins, response and delay of a loop."""
+def analyze_command(name, pairs=(), *, out=None, roa=False, samples=2000, executor="process"):
+    """``modelfirst analyze``: poles, PBH ranks, margins, response and delay of a loop; with
+    ``roa``, its regions of attraction (:func:`roa_section`)."""
     scenario = get_scenario(name)
     if not scenario.analyze:
         with_loops = [s.name for s in scenarios().values() if s.analyze]
         raise ValueError(f"scenario {name!r} defines no loop; valid: {', '.join(with_loops)}")
+    if roa and not scenario.has_roa:
+        with_roa = [s.name for s in scenarios().values() if s.has_roa]
+        raise ValueError(
+            f"scenario {name!r} defines no region-of-attraction loop; valid: {', '.join(with_roa)}"
+        )
     params = scenario.resolve(parse_overrides(pairs))
     result, loop = analyze(scenario.loop(SimpleNamespace(**params)))
     payload = {"scenario": scenario.name, "description": scenario.description, "parameters": params}
@@ -288,7 +303,37 @@ def analyze_command(name, pairs=(), *, out=None):
     if isinstance(loop, LinearLoop) and loop.period is not None:
         d, _ = critical_delay(loop)
         payload["critical_delay_s"] = d * loop.period if d is not None else None
+    if roa:
+        spec = scenario.roa(SimpleNamespace(**params))
+        session = cli_session(meshcat=False)
+        payload["roa"], roa_figures = roa_section(spec, samples, executor, session)
+        figures.update(roa_figures)
     return _finish(payload, out, figures)
+
+
+def roa_section(spec, samples: int, executor: str, session: Session) -> tuple[dict, dict]:
+    """The ``roa`` part of ``analyze --roa`` for a ``RoaSpec``: the JSON block of
+    :func:`~modelfirst.analysis.roa.basin_report` and its figures (the basin slice with
+    the SOS set, the rays, trajectories from just inside and outside the basin's edge
+    along the slice's first axis)."""
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 4:
+        raise ValueError(f"--samples must be an integer >= 4; found {samples!r}")
+    with make_executor(executor) as pool:
+        report = basin_report(spec, samples=samples, executor=pool, progress=session.progress)
+    names = spec.names or tuple(f"x{i}" for i in range(len(spec.law.x_op)))
+    axis = spec.slice_axes[0]
+    edge = report["sampled"]["ray_halfwidths"]["plus"][axis]
+    starts = np.tile(spec.law.x_op, (2, 1))
+    starts[:, axis] += [0.97 * edge, 1.03 * edge]
+    t, paths = spec.trajectories(starts)
+    labels = [f"{names[axis]} edge × 0.97 (inside)", f"{names[axis]} edge × 1.03 (outside)"]
+    edge_figure = boundary_trajectories(t, paths, axis, spec.law.x_op[axis], names[axis], labels)
+    figures = {
+        "Basin of attraction: SOS certificate over the sampled basin": basin_figure(report, names),
+        "Trajectories from the basin's edge": edge_figure,
+    }
+    block = {key: report[key] for key in ("sos", "sampled", "consistent")}
+    return block, figures
 
 
 def bench_command(name, *, out=None):

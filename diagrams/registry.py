@@ -53,6 +53,7 @@ class Scenario:
     metrics = property(lambda self: self.entry.metrics)
     kind = property(lambda self: self.entry.kind)
     analyze = property(lambda self: self.entry.analyze)
+    has_roa = property(lambda self: self.entry.roa)
     vehicle = property(lambda self: self.entry.vehicle)
     board_options = property(lambda self: self.entry.board_options)
 
@@ -73,6 +74,12 @@ class Scenario:
         """``loop(p)`` -> the ``LoopSpec`` / ``EstimatorSpec`` ``modelfirst analyze``
         studies, or None."""
         return self._implementation()[1]
+
+    @property
+    def roa(self) -> Callable[[SimpleNamespace], Any] | None:
+        """``roa(p)`` -> the ``analysis.roa.RoaSpec`` of ``modelfirst analyze --roa``, or
+        None."""
+        return self._implementation()[2]
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Defaults merged with ``overrides`` (strings are parsed by the default's type)."""
@@ -125,22 +132,25 @@ _SCENARIOS = {entry.name: Scenario(entry) for entry in sorted(SCENARIOS, key=lam
 _IMPLEMENTATIONS: dict[str, tuple[Callable, Callable | None]] = {}
 
 
-def register(name: str, *, loop: Callable | None = None):
+def register(name: str, *, loop: Callable | None = None, roa: Callable | None = None):
     """Decorator registering ``fn(p, session)`` as the implementation of the catalogued
     scenario ``name`` (:mod:`modelfirst.diagrams.catalog` holds its metadata).
 
     ``loop(p)`` returns the loop that ``modelfirst analyze`` studies (an
-    ``analysis.loops.LoopSpec`` or ``EstimatorSpec``); the catalog says whether there is one.
+    ``analysis.loops.LoopSpec`` or ``EstimatorSpec``); ``roa(p)`` the ``RoaSpec`` of
+    ``analyze --roa``; the catalog's ``analyze`` and ``roa`` flags say whether there are.
     """
     if name not in _SCENARIOS:
         raise ValueError(f"scenario {name!r} is not in the catalog; valid: {', '.join(_SCENARIOS)}")
     if (loop is not None) != _SCENARIOS[name].analyze:
         raise ValueError(f"scenario {name!r}: the catalog's analyze flag and the loop disagree")
+    if (roa is not None) != _SCENARIOS[name].has_roa:
+        raise ValueError(f"scenario {name!r}: the catalog's roa flag and the roa spec disagree")
 
     def decorate(fn):
         if name in _IMPLEMENTATIONS:
             raise ValueError(f"scenario {name!r} is registered twice")
-        _IMPLEMENTATIONS[name] = (fn, loop)
+        _IMPLEMENTATIONS[name] = (fn, loop, roa)
         return fn
 
     return decorate

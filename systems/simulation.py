@@ -18,6 +18,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from modelfirst.systems.plants import Plant, PlantModel
+from modelfirst.systems.plants.base import SymbolicPlant
 
 SPIN = 1e-3  # [s] of busy-waiting before each tick of a real-time run
 IDLE_GUARD = 2e-4  # [s] before a tick no idle() call starts (one takes up to ~100 µs)
@@ -54,8 +55,10 @@ class InputFaults:
 
 def plants_in(system) -> list:
     """Every float :class:`~modelfirst.systems.plants.Plant` in ``system`` (itself, or
-    inside a Diagram at any depth), in the diagram's order."""
-    if isinstance(system, Plant):
+    inside a Diagram at any depth), in the diagram's order; a ``backend="symbolic"`` plant
+    (a :class:`~modelfirst.systems.plants.base.SymbolicPlant`, which counts no faults)
+    is one plant too, so that a session reports its faults as uncounted."""
+    if isinstance(system, Plant | SymbolicPlant):
         return [system]
     if isinstance(system, Diagram):
         return [plant for child in system.GetSystems() for plant in plants_in(child)]

@@ -272,3 +272,21 @@ def test_a_nan_emitting_controller_does_not_pass_a_scenario_silently(monkeypatch
     monkeypatch.setitem(registry._IMPLEMENTATIONS, "motor-step", (claims, loop))
     with pytest.raises(RuntimeError, match="reports 'input_faults' itself"):
         scenario.run()
+
+
+def test_a_symbolic_backend_plant_is_tallied_as_uncounted():
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from modelfirst.systems.plants import Pendulum, Plant
+    from modelfirst.systems.simulation import Session
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(Plant(Pendulum(), backend="symbolic"))
+    source = builder.AddSystem(ConstantVectorSource([float("nan")]))
+    builder.Connect(source.get_output_port(), plant.get_input_port())
+    diagram = builder.Build()
+    session = Session()
+    session.simulate(diagram, diagram.CreateDefaultContext(), 0.1, steps=1)
+    faults = session.input_faults
+    assert (faults.counted, faults.uncounted, faults.count) == (0, 1, 0)

@@ -82,6 +82,10 @@ def test_every_readme_example_runs_on_its_own_beside_shadowing_modules(shadowed)
     assert defined["report"]["margins"]["phase_deg"] >= 60.0  # the LQR guarantee
     # The safety filter's example: never touched the obstacle and went round it.
     assert defined["clearance"] >= 0.0 and defined["travelled"] > 1.0
+    # The region of attraction's example: sound and inside the sampled basin.
+    assert defined["consistent"] is True
+    assert 0.25 < defined["certified"][0] <= defined["sampled"][0]
+    assert defined["settled"] == 1000  # the batch simulation's example
 
 
 def test_the_cli_runs_beside_shadowing_modules(shadowed):

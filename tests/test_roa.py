@@ -14,7 +14,8 @@ from scipy.integrate import solve_ivp
 from modelfirst.analysis.design import lqr
 from modelfirst.analysis.linear import linearize
 from modelfirst.analysis.roa import (
-    SaturatedFeedback,
+    RoaSpec,
+    basin_report,
     basin_slice,
     certified_roa,
     polynomial_loop,
@@ -23,6 +24,7 @@ from modelfirst.analysis.roa import (
     validate,
     wilson_interval,
 )
+from modelfirst.systems.batch import StateFeedbackLaw
 from modelfirst.systems.numerics import stack
 from modelfirst.systems.plants import Pendulum, Plant
 from modelfirst.systems.plants.base import PlantModel
@@ -54,7 +56,7 @@ class _ReversedVanDerPol(PlantModel):
 
 def _free(model):
     """No feedback: u = 0 (K = 0, no limits)."""
-    return SaturatedFeedback(np.zeros((1, model.num_states)), np.zeros(model.num_states), [0.0])
+    return StateFeedbackLaw(np.zeros((1, model.num_states)))
 
 
 def test_cubic_basin_is_certified_up_to_its_exact_edge():
@@ -121,31 +123,18 @@ def _pendulum_loop(u_max):
     eq = model.upright()
     lin = linearize(Plant(model), eq.x, eq.u)
     K, S = lqr(lin.A(), lin.B(), np.diag([10.0, 1.0]), np.eye(1))
-    return model, SaturatedFeedback(K, eq.x, eq.u, -u_max, u_max), S
+    return model, StateFeedbackLaw(K, eq.x, eq.u, -u_max, u_max, wrap=(0,)), S
 
 
-def _converges(model, law, duration=6.0, dt=2e-3):
-    """Batch RK4 of the true nonlinear saturated loop: True where it ends at the
-    equilibrium (|θ − θ_op| < 1e-2, |θ̇| < 1e-2)."""
-
-    def converged(states):
-        x = np.array(states, float)
-        f = lambda x: model.dynamics(x, law(x))  # noqa: E731
-        for _ in range(round(duration / dt)):
-            k1 = f(x)
-            k2 = f(x + 0.5 * dt * k1)
-            k3 = f(x + 0.5 * dt * k2)
-            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + f(x + dt * k3))
-            x = np.clip(np.nan_to_num(x, nan=1e3), -1e3, 1e3)  # diverged rows stay out
-        return np.all(np.abs(x - law.x_op) < 1e-2, axis=1)
-
-    return converged
+def _spec(model, law, S):
+    """The true loop simulated 6 s at 1 ms (RK4): converged within 1e-2 of the top."""
+    return RoaSpec(model, law, box=[2.0, 6.0], lyapunov=S, duration=6.0, tolerance=1e-2)
 
 
 def test_saturated_pendulum_certificate_is_sound_and_inside_the_sampled_basin():
     model, law, S = _pendulum_loop(u_max=3.0)
     cert = certified_roa(model, law, lyapunov=S)
-    converged = _converges(model, law)
+    converged = _spec(model, law, S).converged
     check = validate(cert, converged, samples=300, seed=4)
     assert check["validated_samples"] == 300 and check["validation_failures"] == 0
     rays = ray_halfwidths(converged, law.x_op, np.vstack([np.eye(2), -np.eye(2)]), 3.0)
@@ -157,6 +146,23 @@ def test_saturated_pendulum_certificate_is_sound_and_inside_the_sampled_basin():
     assert np.any(np.abs(raw) > 3.0)
 
 
+def test_basin_report_is_consistent_and_its_numbers_agree_with_each_other():
+    model, law, S = _pendulum_loop(u_max=3.0)
+    report = basin_report(_spec(model, law, S), samples=400, seed=2, iterations=2)
+    sos, sampled = report["sos"], report["sampled"]
+    assert report["consistent"] and sos["validation_failures"] == 0
+    assert sos["validated_samples"] == 100
+    low, high = sampled["confidence_interval"]
+    assert low <= sampled["converged_fraction"] <= high
+    arrays = report["arrays"]
+    assert arrays["sample_converged"].mean() == sampled["converged_fraction"]
+    # Every sampled state inside the certified set converged.
+    inside = report["certificate"].contains(arrays["sample_states"])
+    assert inside.any() and arrays["sample_converged"][inside].all()
+    for side in ("plus", "minus"):
+        assert np.all(np.array(sampled["ray_halfwidths"][side]) >= sos["half_widths"])
+
+
 def test_polynomial_loop_pieces_match_the_model_and_the_saturation():
     model, law, _ = _pendulum_loop(u_max=3.0)
     loop = polynomial_loop(model, law, taylor_degree=5)
@@ -164,7 +170,7 @@ def test_polynomial_loop_pieces_match_the_model_and_the_saturation():
     rng = np.random.default_rng(2)
     for dx in rng.uniform(-0.3, 0.3, (20, 2)):
         x = law.x_op + dx
-        u = law(x)
+        u = np.clip(law.u_op - law.K @ dx, -3.0, 3.0)
         piece = 0 if abs(u[0]) < 3.0 else (1 if u[0] > 0 else 2)
         f, g, _ = loop.pieces[piece]
         env = dict(zip(loop.x, dx, strict=True))
@@ -214,14 +220,15 @@ def test_samples_are_uniform_in_the_certified_set():
 @pytest.mark.parametrize(
     "make, match",
     [
-        (lambda: SaturatedFeedback([[1.0, 2.0]], [0.0], [0.0]), "x_op must hold 2"),
-        (lambda: SaturatedFeedback([[1.0]], [0.0], [0.0], 1.0, 2.0), "strictly inside"),
-        (lambda: SaturatedFeedback([[1.0]], [0.0], [np.nan]), "u_op must hold 1 finite"),
+        (
+            lambda: polynomial_loop(_Cubic(), StateFeedbackLaw([[1.0]], [0.0], [0.0], 1.0, 2.0)),
+            "strictly inside",
+        ),
         (lambda: certified_roa(_Cubic(), _free(_Cubic()), backoff=1.0), "backoff"),
         (lambda: certified_roa(_Cubic(), _free(_Cubic()), iterations=-1), "iterations"),
         (lambda: polynomial_loop(_Cubic(), _free(_Cubic()), taylor_degree=0), "taylor_degree"),
         (  # ẋ = −x + x³ + u with u = 2x: ẋ ≈ x, unstable
-            lambda: certified_roa(_Cubic(), SaturatedFeedback([[-2.0]], [0.0], [0.0])),
+            lambda: certified_roa(_Cubic(), StateFeedbackLaw([[-2.0]])),
             "not locally stable",
         ),
         (lambda: polynomial_loop(Pendulum(), _free(_Cubic())), "the model has 2"),
@@ -236,3 +243,42 @@ def test_samples_are_uniform_in_the_certified_set():
 def test_bad_input_is_rejected(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_analyze_roa_reports_a_consistent_basin_that_drake_confirms(capsys, tmp_path):
+    import json
+
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from modelfirst.diagrams.cli import main
+    from modelfirst.systems.controllers import StateFeedback
+
+    argv = ["analyze", "pendulum-swingup", "--roa", "--samples", "200", "--executor", "serial"]
+    assert main([*argv, "--json", "--out", str(tmp_path)]) == 0
+    roa = json.loads(capsys.readouterr().out)["roa"]
+    sos, sampled = roa["sos"], roa["sampled"]
+    assert roa["consistent"] and sos["validation_failures"] == 0
+    assert np.array(sos["lyapunov_matrix"]).shape == (2, 2) and sos["x_op"] == [np.pi, 0.0]
+    assert sampled["samples"] == 200 and 0 < sampled["converged_fraction"] < 1
+    # The θ ray's edge, checked by Drake's Simulator on Plant + the StateFeedback block
+    # (an independent integrator): just inside converges, just outside does not.
+    edge = sampled["ray_halfwidths"]["plus"][0]
+    model, law, _ = _pendulum_loop(u_max=3.0)
+    for factor, expected in ((0.97, True), (1.03, False)):
+        builder = DiagramBuilder()
+        plant = builder.AddSystem(Plant(model))
+        block = builder.AddSystem(StateFeedback(law.K, x_ref=law.x_op, u_max=3.0))
+        builder.Connect(plant.GetOutputPort("state"), block.GetInputPort("state"))
+        builder.Connect(block.GetOutputPort("control"), plant.get_input_port())
+        diagram = builder.Build()
+        context = diagram.CreateDefaultContext()
+        x0 = [np.pi + factor * edge, 0.0]
+        plant.GetMyMutableContextFromRoot(context).SetContinuousState(x0)
+        simulator = Simulator(diagram, context)
+        simulator.get_mutable_integrator().set_target_accuracy(1e-8)
+        simulator.AdvanceTo(10.0)
+        x = plant.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
+        error = np.angle(np.exp(1j * (x[0] - np.pi)))
+        assert (abs(error) < 0.01 and abs(x[1]) < 0.01) == expected
+    assert (tmp_path / "report.html").stat().st_size > 0

@@ -17,7 +17,9 @@ from modelfirst.analysis.fit import fit_first_order_step
 from modelfirst.analysis.linear import discretize, linearize, poles
 from modelfirst.analysis.loops import EstimatorSpec, LinearLoop, LoopSpec, critical_delay
 from modelfirst.analysis.response import second_order_overshoot, step_metrics
+from modelfirst.analysis.roa import RoaSpec
 from modelfirst.diagrams.registry import ScenarioResult, register
+from modelfirst.systems.batch import StateFeedbackLaw
 from modelfirst.systems.controllers import DiscretePid, Pid, PidConfig, StateFeedback
 from modelfirst.systems.estimators import BackwardDifference, DiscreteObserver, ExtendedKalmanFilter
 from modelfirst.systems.plants import (
@@ -327,14 +329,40 @@ def luenberger_motor(p, session):
 # --- challenge ★★ (1): LQR on the nonlinear cart-pole, basin of attraction ---------
 
 
-def _cartpole_lqr(p):
+def _cartpole_design(p):
     cart_pole = CartPole()
     eq = cart_pole.upright()
     linear = linearize(Plant(cart_pole), eq.x, eq.u)
-    K, _ = lqr(
+    K, S = lqr(
         linear.A(), linear.B(), np.diag([p.q_x, p.q_theta, p.q_x_dot, p.q_theta_dot]), [[p.r]]
     )
+    return cart_pole, eq, K, S
+
+
+def _cartpole_lqr(p):
+    cart_pole, eq, K, _ = _cartpole_design(p)
     return cart_pole, eq, K
+
+
+CARTPOLE_NAMES = ("x [m]", "θ [rad]", "ẋ [m/s]", "θ̇ [rad/s]")
+
+
+def _cartpole_roa(p):
+    """The saturated LQR's region of attraction (``analyze cartpole-lqr --roa``): the
+    scenario's own recovery test (|θ − π| < 0.05 rad, |θ̇| < 0.1 rad/s after
+    ``duration``), sampled over x ±2 m, θ ±1 rad, ẋ ±3 m/s, θ̇ ±4 rad/s."""
+    cart_pole, eq, K, S = _cartpole_design(p)
+    law = StateFeedbackLaw.from_block(StateFeedback(K, x_ref=eq.x, u_max=p.u_max))
+    return RoaSpec(
+        cart_pole,
+        law,
+        box=[2.0, 1.0, 3.0, 4.0],
+        lyapunov=S,
+        duration=p.duration,
+        tolerance=[np.inf, 0.05, np.inf, 0.1],
+        slice_axes=(1, 3),
+        names=CARTPOLE_NAMES,
+    )
 
 
 def _cartpole_loop(p):
@@ -361,7 +389,7 @@ def _recovers(cart_pole, controller, delta, p, session, painter=None):
     return bool(abs(x[-1, 1] - np.pi) < 0.05 and abs(x[-1, 3]) < 0.1), logs
 
 
-@register("cartpole-lqr", loop=_cartpole_loop)
+@register("cartpole-lqr", loop=_cartpole_loop, roa=_cartpole_roa)
 def cartpole_lqr(p, session):
     cart_pole, eq, K = _cartpole_lqr(p)
     controller = lambda: StateFeedback(K, x_ref=eq.x, u_max=p.u_max)  # noqa: E731

@@ -7,8 +7,11 @@ import numpy as np
 
 from modelfirst.analysis.design import lqr
 from modelfirst.analysis.linear import discretize, linearize
+from modelfirst.analysis.loops import LoopSpec
+from modelfirst.analysis.roa import RoaSpec
 from modelfirst.diagrams.registry import ScenarioResult, register
 from modelfirst.diagrams.worlds import grid20_map, grid20_trajectory
+from modelfirst.systems.batch import StateFeedbackLaw
 from modelfirst.systems.controllers import StateFeedback
 from modelfirst.systems.controllers.bang_bang import BangBang
 from modelfirst.systems.controllers.ltv_mpc import UnicycleTrackingMpc
@@ -84,10 +87,48 @@ def bang_bang(p, session):
     )
 
 
-def _swing_up(model, p, session, x0, painter):
+def _catch_design(model, p):
+    """The catching LQR (Q = diag(q), R = r) at the top: (eq, K, S)."""
     eq = model.upright()
     linear = linearize(Plant(model), eq.x, eq.u)
-    K, _ = lqr(linear.A(), linear.B(), np.diag(p.q), [[p.r]])
+    K, S = lqr(linear.A(), linear.B(), np.diag(p.q), [[p.r]])
+    return eq, K, S
+
+
+def _catch_loop(model):
+    """``analyze``'s loop: the catching LQR alone, saturated at u_max, at the top."""
+
+    def loop(p):
+        eq, K, _ = _catch_design(model, p)
+        return LoopSpec(
+            plant=Plant(model),
+            controller=StateFeedback(K, x_ref=eq.x, u_max=p.u_max),
+            x_plant=eq.x,
+            u_plant=eq.u,
+            controller_input="state",
+        )
+
+    return loop
+
+
+def _catch_roa(model, names, box, tolerance, slice_axes):
+    """``analyze --roa``'s loop: the catching LQR's region of attraction, the balance law
+    of :class:`EnergySwingUp` (u = sat(−K δx, ±u_max)); converged within ``tolerance``
+    of the top after ``duration``."""
+
+    def roa(p):
+        eq, K, S = _catch_design(model, p)
+        law = StateFeedbackLaw(K, eq.x, eq.u, -p.u_max, p.u_max, wrap=(names.index("θ [rad]"),))
+        return RoaSpec(
+            model, law, box=box, lyapunov=S, duration=10.0, tolerance=tolerance,
+            slice_axes=slice_axes, names=names,
+        )  # fmt: skip
+
+    return roa
+
+
+def _swing_up(model, p, session, x0, painter):
+    _, K, _ = _catch_design(model, p)
     controller = EnergySwingUp(model, K, u_max=p.u_max, gain=p.gain)
 
     def drive(builder, plant):
@@ -125,13 +166,27 @@ def _swing_up(model, p, session, x0, painter):
     return ScenarioResult(metrics, {"Swing-up and catch": fig})
 
 
-@register("pendulum-swingup")
+@register(
+    "pendulum-swingup",
+    loop=_catch_loop(Pendulum()),
+    roa=_catch_roa(Pendulum(), ("θ [rad]", "θ̇ [rad/s]"), [1.5, 6.0], 0.01, (0, 1)),
+)
 def pendulum_swingup(p, session):
     model = Pendulum()
     return _swing_up(model, p, session, [p.theta0, 0.0], lambda m: MakePendulumPainter(m, model))
 
 
-@register("cartpole-swingup")
+@register(
+    "cartpole-swingup",
+    loop=_catch_loop(CartPole()),
+    roa=_catch_roa(
+        CartPole(),
+        ("x [m]", "θ [rad]", "ẋ [m/s]", "θ̇ [rad/s]"),
+        [2.0, 1.0, 3.0, 4.0],
+        [np.inf, 0.05, np.inf, 0.1],
+        (1, 3),
+    ),
+)
 def cartpole_swingup(p, session):
     model = CartPole()
     return _swing_up(

@@ -17,7 +17,8 @@ can be wrong.
 * ``safety-montecarlo`` — random worlds and random nominal commands, the unicycle
   integrated in numpy on exact arcs, the filter in batch form
   (:meth:`~modelfirst.systems.safety.cbf.CbfFilter.filter_batch`), with and without the
-  filter, in parallel processes (:func:`montecarlo_chunk` is the picklable worker).
+  filter, in chunks on any executor (:mod:`modelfirst.analysis.montecarlo`: in process,
+  a process pool, a Dask cluster; :func:`montecarlo_chunk` is the picklable task).
 
 Clearances are measured from the logged poses and the exact shapes
 (:func:`~modelfirst.diagrams.navigation.clearances`), independently of the blocks under
@@ -29,8 +30,6 @@ from __future__ import annotations
 
 import enum
 import math
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_all_start_methods, get_context
 from types import SimpleNamespace
 
 import matplotlib.pyplot as plt
@@ -38,6 +37,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from modelfirst.analysis.montecarlo import concatenate_chunks, make_executor, run_chunks
 from modelfirst.diagrams.navigation import (
     NavWorld,
     clearances,
@@ -858,12 +858,6 @@ MC_NOMINAL_OMEGA = 1.5  # [rad/s] nominal ω uniform in ±this
 MC_MARGIN = 0.05  # [m] the filter's margin
 MC_CHUNK = 100  # worlds per task
 MC_KEEP = 64  # worlds whose trajectories are returned (the first ones)
-MC_START_METHOD = "fork" if "fork" in get_all_start_methods() else "spawn"
-"""Process start method of the Monte Carlo's pool: fork where it exists (the workers
-inherit the imported modules and the compiled filter; spawn re-imports pydrake in every
-worker, about 2 s here, more than 1000 worlds take in one process). The workers only
-run numpy and the compiled kernel, so the threads of the parent (Meshcat's server) do
-not matter to them."""
 
 
 def mc_filter(obstacles: int) -> CbfFilter:
@@ -924,13 +918,19 @@ def _disc_clearance(xy, circles) -> np.ndarray:
     return (np.hypot(dx, dy) - circles[:, None, :, 2]).min(axis=2) - ROBOT_RADIUS
 
 
-def montecarlo_chunk(seed: int, first: int, count: int, obstacles: int, steps: int) -> dict:
-    """Worlds ``first .. first + count - 1`` (:func:`mc_world`), each driven by its nominal
+def montecarlo_chunk(
+    chunk_seed: np.random.SeedSequence, first: int, count: int, obstacles: int, steps: int
+) -> dict:
+    """Worlds ``first .. first + count - 1`` (:func:`mc_world` of the run's seed,
+    ``chunk_seed.entropy``: each world has its own generator, so the chunk's own stream is
+    not used and the results do not depend on the chunking), each driven by its nominal
     commands for ``steps`` periods, with the filter (batch form, one batch = the chunk's
     worlds) and without. Returns per world: circles, start, min clearance of the disc
     (checked at ``MC_SUBSTEPS`` points per arc) with and without the filter, RELAXED and
     non-PASS step counts; and the poses (steps + 1) and commands of the worlds with index
-    < ``MC_KEEP``. Module-level and picklable: the process pool's task."""
+    < ``MC_KEEP``. Module-level and picklable: the task of
+    :func:`~modelfirst.analysis.montecarlo.run_chunks`."""
+    seed = chunk_seed.entropy
     worlds = [mc_world(seed, first + i, obstacles, steps) for i in range(count)]
     circles = np.stack([w[0] for w in worlds])
     start = np.stack([w[1] for w in worlds])
@@ -972,32 +972,36 @@ def montecarlo_chunk(seed: int, first: int, count: int, obstacles: int, steps: i
     return out
 
 
-def run_montecarlo(worlds, obstacles, steps, seed, workers, progress=None) -> dict:
-    """:func:`montecarlo_chunk` over ``worlds`` worlds in chunks of ``MC_CHUNK``, in
-    ``workers`` processes (:data:`MC_START_METHOD`; 0: in this process), results in world
-    order (identical for any ``workers``). ``progress(fraction)`` after each chunk."""
+def run_montecarlo(
+    worlds, obstacles, steps, seed, workers, progress=None, *, executor="process"
+) -> dict:
+    """:func:`montecarlo_chunk` over ``worlds`` worlds in chunks of ``MC_CHUNK``, run by
+    :func:`~modelfirst.analysis.montecarlo.run_chunks` on the executor that the spec
+    ``executor`` names (:func:`~modelfirst.analysis.montecarlo.make_executor`): for
+    ``"process"`` and ``"dask"``, ``workers`` local processes (0: in this process); a spec
+    with its own count or a scheduler address (``"dask=tcp://HOST:PORT"``) ignores
+    ``workers``. Results in world order, bitwise identical for any executor, number of
+    workers and ``MC_CHUNK``. ``progress(fraction)`` after each chunk."""
     for name, value in (("worlds", worlds), ("obstacles", obstacles), ("steps", steps)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be a positive integer; found {value!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ValueError(f"workers must be an integer >= 0 (0: in-process); found {workers!r}")
-    tasks = [(seed, first, min(MC_CHUNK, worlds - first), obstacles, steps)
-             for first in range(0, worlds, MC_CHUNK)]  # fmt: skip
-    results = [None] * len(tasks)
-    if workers == 0:
-        for k, task in enumerate(tasks):
-            results[k] = montecarlo_chunk(*task)
-            if progress is not None:
-                progress((k + 1) / len(tasks))
+    if executor in ("process", "dask"):
+        spec, count = ("serial", None) if workers == 0 else (executor, workers)
     else:
-        context = get_context(MC_START_METHOD)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = {pool.submit(montecarlo_chunk, *task): k for k, task in enumerate(tasks)}
-            for done, future in enumerate(as_completed(futures), start=1):
-                results[futures[future]] = future.result()
-                if progress is not None:
-                    progress(done / len(tasks))
-    return {key: np.concatenate([r[key] for r in results]) for key in results[0]}
+        spec, count = executor, None
+    with make_executor(spec, workers=count) as pool:
+        results = run_chunks(
+            montecarlo_chunk,
+            worlds,
+            chunk_size=MC_CHUNK,
+            seed=seed,
+            executor=pool,
+            progress=progress,
+            args=(obstacles, steps),
+        )
+    return concatenate_chunks(results)
 
 
 @register("safety-montecarlo")
@@ -1011,6 +1015,7 @@ def safety_montecarlo(p, session):
         p.seed,
         p.workers,
         progress=lambda fraction: session.progress(fraction, label),
+        executor=p.executor,
     )
     with_filter, without = out["min_clearance_with_filter"], out["min_clearance_without_filter"]
     metrics = {

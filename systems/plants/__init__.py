@@ -1,7 +1,18 @@
 """Plant models and the :class:`Plant` LeafSystem that wraps any of them."""
 
 from modelfirst.systems.plants.ackermann import Ackermann, MakeYawRateCar, YawRateLimit
-from modelfirst.systems.plants.base import Equilibrium, OutputSpec, Plant, Plant_, PlantModel
+from modelfirst.systems.plants.base import (
+    BACKENDS,
+    Equilibrium,
+    OutputSpec,
+    Plant,
+    Plant_,
+    PlantModel,
+    SymbolicPlant,
+    plant_state,
+    set_plant_state,
+    symbolic_dynamics,
+)
 from modelfirst.systems.plants.cart_pole import CartPole
 from modelfirst.systems.plants.dc_motor import DcMotor, DcMotorCurrent, DiscreteMotor
 from modelfirst.systems.plants.double_integrator import DoubleIntegrator
@@ -18,6 +29,7 @@ from modelfirst.systems.plants.planar_arm import MakePlanarArmMultibody, PlanarA
 from modelfirst.systems.plants.unicycle import CascadedDiffDrive, Unicycle
 
 __all__ = [
+    "BACKENDS",
     "Ackermann",
     "CartPole",
     "CascadedDiffDrive",
@@ -40,7 +52,11 @@ __all__ = [
     "Plant",
     "PlantModel",
     "Plant_",
+    "SymbolicPlant",
     "Unicycle",
     "UnreachableError",
     "YawRateLimit",
+    "plant_state",
+    "set_plant_state",
+    "symbolic_dynamics",
 ]

@@ -8,6 +8,11 @@ over a batch of states. :class:`Plant` wraps any model into a Drake
 ``symbolic.Expression``), so ``Linearize``, ``LinearQuadraticRegulator`` and
 ``SteadyStateKalmanFilter`` work on it directly.
 
+``Plant(model, backend="symbolic")`` builds the same plant as a C++ Diagram
+(:class:`SymbolicPlant`: a ``SymbolicVectorSystem`` of the same ``model.dynamics``
+evaluated on symbolic variables), about ten times faster to simulate, with the same
+ports. :func:`set_plant_state` / :func:`plant_state` set and read the state of either.
+
 Example
 -------
 >>> from pydrake.systems.framework import DiagramBuilder
@@ -24,11 +29,21 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector_, LeafSystem_
+import pydrake.symbolic as sym
+from pydrake.systems.framework import BasicVector_, Diagram, DiagramBuilder, LeafSystem_
+from pydrake.systems.primitives import (
+    AffineSystem,
+    Demultiplexer,
+    Multiplexer,
+    SymbolicVectorSystem,
+)
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from modelfirst.systems.numerics import is_float_array
-from modelfirst.systems.validation import check_batch
+from modelfirst.systems.validation import check_batch, check_choice, check_vector
+
+BACKENDS = ("python", "symbolic")
+"""The implementations of :class:`Plant`: a Python ``LeafSystem`` or a C++ Diagram."""
 
 
 @dataclass(frozen=True)
@@ -102,6 +117,256 @@ class PlantModel:
         return self.dynamics(x, u)
 
 
+def _expressions(values, size: int, what: str) -> np.ndarray:
+    """``values`` as a ``(size,)`` array of ``symbolic.Expression`` (``what`` names it)."""
+    array = np.asarray(values, dtype=object)
+    if array.shape != (size,):
+        raise ValueError(f"{what} must have shape ({size},); found {array.shape}")
+    out = np.empty(size, dtype=object)
+    for i, value in enumerate(array):
+        if isinstance(value, sym.Expression):
+            out[i] = value
+        elif isinstance(value, sym.Variable):
+            out[i] = sym.Expression(value)
+        elif isinstance(value, (float, int, np.floating, np.integer)):
+            out[i] = sym.Expression(float(value))
+        else:
+            raise ValueError(
+                f"{what}[{i}] is not a symbolic expression; found {type(value).__name__}"
+            )
+    return out
+
+
+def _symbolic_call(model, fn, x, u, size: int, what: str) -> np.ndarray:
+    """``fn(x, u)`` on symbolic arrays, with a clear error when the model cannot do it."""
+    name = type(model).__name__
+    try:
+        with np.errstate(all="ignore"):
+            values = fn(x, u)
+    except Exception as error:  # any failure of the model's code on Expressions
+        raise ValueError(
+            f"{name}: {what} cannot be evaluated on symbolic variables "
+            f"({type(error).__name__}: {error}); use backend='python'"
+        ) from error
+    return _expressions(values, size, f"{name} {what}")
+
+
+def symbolic_dynamics(model: PlantModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, u, f)``: ``model.dynamics`` evaluated on fresh symbolic variables.
+
+    ``x`` ``(n,)`` and ``u`` ``(m,)`` are arrays of ``symbolic.Variable`` named
+    ``x(i)`` / ``u(j)``; ``f`` ``(n,)`` holds the ``symbolic.Expression`` of ẋ (or of
+    x[k+1] for a discrete model). Raises ``ValueError`` for a model whose dynamics cannot
+    be written with Drake's symbolic functions.
+    """
+    if not isinstance(model, PlantModel):
+        raise TypeError(f"model must be a PlantModel; found {type(model).__name__}")
+    x = sym.MakeVectorVariable(model.num_states, "x")
+    u = sym.MakeVectorVariable(model.num_inputs, "u")
+    f = _symbolic_call(
+        model,
+        model.dynamics,
+        _expressions(x, x.size, "x"),
+        _expressions(u, u.size, "u"),
+        model.num_states,
+        "dynamics",
+    )
+    return x, u, f
+
+
+class SymbolicPlant(Diagram):
+    r"""``Plant(model, backend="symbolic")``: the plant as a C++ Diagram.
+
+    .. pydrake_system::
+
+        name: SymbolicPlant
+        input_ports:
+        - <model.input_port_name>
+        output_ports:
+        - state
+        - <model-specific outputs, in the order of model.outputs()>
+
+    The same ports, sizes and numbers as :class:`Plant` (a Python ``LeafSystem``), from
+    the same ``model.dynamics`` and ``OutputSpec.fn`` evaluated once on symbolic
+    variables: a ``SymbolicVectorSystem`` (continuous, or discrete with period
+    ``model.period``) holds the state and computes every output that does not read the
+    input (a ``Demultiplexer`` splits them by name). A feedthrough output (one that reads
+    the input, such as a unicycle's requested ``wheel_speeds``) must be affine in
+    ``(x, u)``: it is an ``AffineSystem`` of ``[x; u]`` (a ``Multiplexer``), so that the
+    ``state`` output stays free of feedthrough and loops close without algebraic loops.
+    Every block is C++: a simulation makes no Python call, and the Diagram converts to
+    ``AutoDiffXd`` and ``Expression`` (``Linearize``, LQR, Kalman builders).
+
+    **Non-finite inputs.** The dynamics read each input entry as
+    ``if_then_else(Σ_j |u_j| < inf, u_i, safe_i)`` (a NaN or an inf fails the
+    comparison; so would finite entries summing beyond 1.8e308), in the C++
+    expressions: the safe input ``model.safe_input()`` replaces the whole input, as in
+    the Python plant, and the state is never poisoned. Substitutions are not counted:
+    ``count_input_faults=True`` is a ``ValueError`` (count with ``backend="python"``). A
+    feedthrough output reads the raw input (a NaN input gives a NaN there, where the
+    Python plant shows the output for the safe input).
+
+    **State.** The state lives in the inner system's context; set it with
+    :func:`set_plant_state` (``plant_state`` reads it), which works for both backends.
+    For a plant alone, the Diagram's own continuous (or discrete group 0) state is the
+    plant's, so ``context.SetContinuousState(x)`` also works. A new context starts at
+    zero: a model whose ``default_state()`` is not zero is a ``ValueError``.
+
+    **Discrete models: pure-discrete diagrams only.** Drake 1.51's discrete
+    ``SymbolicVectorSystem`` aborts the process (``DoCalcTimeDerivatives``: "condition
+    'time_period_ == 0.0' failed") as soon as the Diagram around it has continuous state.
+    Use a discrete ``SymbolicPlant`` with discrete or static blocks only; use
+    ``backend="python"`` next to continuous blocks.
+
+    :func:`~modelfirst.systems.simulation.plants_in` looks for the Python ``Plant``
+    only: a ``SymbolicPlant`` is not part of a session's input-fault tally.
+    """
+
+    backend = "symbolic"
+    counts_input_faults = False
+
+    def __init__(self, model: PlantModel, *, count_input_faults: bool = False):
+        Diagram.__init__(self)
+        if not isinstance(model, PlantModel):
+            raise TypeError(f"Plant expects a PlantModel; found {type(model).__name__}")
+        if not isinstance(count_input_faults, bool):
+            raise TypeError(
+                f"count_input_faults must be a bool; found {type(count_input_faults).__name__}"
+            )
+        name = type(model).__name__
+        if count_input_faults:
+            raise ValueError(
+                "count_input_faults=True needs backend='python': the symbolic backend "
+                "replaces non-finite inputs by the safe input without counting them"
+            )
+        if model.num_inputs == 0:
+            raise ValueError(f"backend='symbolic' needs a model with inputs; {name} has none")
+        if np.any(np.asarray(model.default_state(), float) != 0.0):
+            raise ValueError(
+                f"backend='symbolic' starts from the zero state; {name}.default_state() is "
+                f"{model.default_state()} (use backend='python')"
+            )
+        self.model = model
+        x = sym.MakeVectorVariable(model.num_states, "x")
+        u = sym.MakeVectorVariable(model.num_inputs, "u")
+        x_expr, u_expr = _expressions(x, x.size, "x"), _expressions(u, u.size, "u")
+        # One relational condition (a sum), not a conjunction: Drake differentiates
+        # if_then_else only through a relational formula (ToAutoDiffXd, Linearize).
+        finite = sum(abs(entry) for entry in u_expr) < np.inf
+        safe = check_vector(f"{name}.safe_input()", model.safe_input(), model.num_inputs)
+        u_safe = [
+            sym.if_then_else(finite, entry, value)
+            for entry, value in zip(u_expr, safe, strict=True)
+        ]
+        dynamics = _symbolic_call(
+            model, model.dynamics, x_expr, np.array(u_safe), x.size, "dynamics"
+        )
+        specs = model.outputs()
+        held = [spec for spec in specs if not spec.feedthrough]
+        passing = [spec for spec in specs if spec.feedthrough]
+        if "state" not in [spec.name for spec in held]:
+            raise ValueError(f"{name}.outputs() needs a 'state' output that is not feedthrough")
+        builder = DiagramBuilder()
+        self._system = builder.AddNamedSystem(
+            "dynamics",
+            SymbolicVectorSystem(
+                state=x,
+                input=u,
+                dynamics=dynamics,
+                output=self._stack(model, held, x_expr, np.zeros(model.num_inputs)),
+                time_period=0.0 if model.period is None else model.period,
+            ),
+        )
+        input_name = model.input_port_name
+        builder.ExportInput(self._system.get_input_port(), input_name)
+        ports = self._split(builder, self._system.get_output_port(), held, "held_outputs")
+        if passing:
+            xu = np.concatenate([x, u])
+            outputs = self._stack(model, passing, x_expr, u_expr)
+            try:
+                D, y0 = sym.DecomposeAffineExpressions(outputs, xu)
+            except RuntimeError as error:
+                raise ValueError(
+                    f"{name}: backend='symbolic' needs feedthrough outputs affine in (x, u); "
+                    f"{[spec.name for spec in passing]} are not ({error}); use backend='python'"
+                ) from error
+            both = builder.AddNamedSystem("state_and_input", Multiplexer([x.size, u.size]))
+            feedthrough = builder.AddNamedSystem(
+                "feedthrough_outputs",
+                AffineSystem(
+                    np.zeros((0, 0)),
+                    np.zeros((0, xu.size)),
+                    np.zeros(0),
+                    np.zeros((D.shape[0], 0)),
+                    D,
+                    y0,
+                ),
+            )
+            builder.Connect(ports["state"], both.get_input_port(0))
+            builder.ConnectInput(input_name, both.get_input_port(1))
+            builder.Connect(both.get_output_port(0), feedthrough.get_input_port())
+            ports |= self._split(
+                builder, feedthrough.get_output_port(), passing, "feedthrough_split"
+            )
+        for spec in specs:
+            builder.ExportOutput(ports[spec.name], spec.name)
+        builder.BuildInto(self)
+
+    @staticmethod
+    def _stack(model, specs, x, u) -> np.ndarray:
+        parts = [
+            _symbolic_call(model, spec.fn, x, u, spec.size, f"output {spec.name!r}")
+            for spec in specs
+        ]
+        return np.concatenate(parts)
+
+    @staticmethod
+    def _split(builder, port, specs, name) -> dict:
+        """{output name: port} for the ``specs`` stacked in ``port`` (one Demux if several)."""
+        if len(specs) == 1:
+            return {specs[0].name: port}
+        demux = builder.AddNamedSystem(name, Demultiplexer([spec.size for spec in specs]))
+        builder.Connect(port, demux.get_input_port(0))
+        return {spec.name: demux.get_output_port(i) for i, spec in enumerate(specs)}
+
+    def state_system(self):
+        """The inner ``SymbolicVectorSystem`` that holds the plant's state."""
+        return self._system
+
+
+def _state_holder(plant):
+    if isinstance(plant, SymbolicPlant):
+        return plant.state_system()
+    if isinstance(plant, Plant_[None]):
+        return plant
+    raise TypeError(f"plant must be a Plant or a SymbolicPlant; found {type(plant).__name__}")
+
+
+def set_plant_state(plant, root_context, x) -> None:
+    """Set the state ``x`` ``(n,)`` of ``plant`` (either backend) in ``root_context``.
+
+    ``root_context`` is the context of the outermost Diagram that contains ``plant``
+    (or the plant's own context when it is simulated alone). The state is the
+    continuous state of a continuous model and discrete-state group 0 of a discrete one
+    (an input-fault counter, if any, is left alone).
+    """
+    holder = _state_holder(plant)
+    x = check_vector("x", x, plant.model.num_states)
+    context = holder.GetMyMutableContextFromRoot(root_context)
+    if plant.model.period is None:
+        context.SetContinuousState(x)
+    else:
+        context.SetDiscreteState(0, x)
+
+
+def plant_state(plant, root_context) -> np.ndarray:
+    """The state ``(n,)`` of ``plant`` (either backend) in ``root_context`` (a copy)."""
+    context = _state_holder(plant).GetMyContextFromRoot(root_context)
+    if plant.model.period is None:
+        return context.get_continuous_state_vector().CopyToVector()
+    return context.get_discrete_state(0).CopyToVector()
+
+
 @TemplateSystem.define("Plant_")
 def Plant_(T):
     class Impl(LeafSystem_[T]):
@@ -150,9 +415,28 @@ def Plant_(T):
         ``Plant(model)`` (the default, ``count_input_faults=False``), which has neither
         the port nor the counter. The plant's own state of a counting discrete plant is
         discrete-state group 0.
+
+        ``backend`` (one of :data:`BACKENDS`): ``"python"`` (default) builds this
+        ``LeafSystem``; ``Plant(model, backend="symbolic")`` returns a
+        :class:`SymbolicPlant` instead (a C++ Diagram with the same ports: float only,
+        no input-fault counter). :func:`set_plant_state` sets the state of either.
         """
 
-        def _construct(self, model, converter=None, *, count_input_faults=False):
+        backend = "python"
+
+        def __new__(cls, *args, backend="python", **kwargs):
+            check_choice("backend", backend, BACKENDS)
+            if backend == "python":
+                return LeafSystem_[T].__new__(cls)
+            if T is not float:
+                raise ValueError(
+                    "backend='symbolic' builds a float Diagram; convert it with "
+                    "ToAutoDiffXd() or ToSymbolic()"
+                )
+            return SymbolicPlant(*args, **kwargs)
+
+        def _construct(self, model, converter=None, *, count_input_faults=False, backend="python"):
+            # ``backend`` was handled by ``__new__`` (only "python" gets here).
             LeafSystem_[T].__init__(self, converter)
             if not isinstance(model, PlantModel):
                 raise TypeError(f"Plant expects a PlantModel; found {type(model).__name__}")

@@ -612,6 +612,13 @@ def _check_speed_range(v_min, v_max):
         raise ValueError(f"v_min must be finite and <= 0 (braking is v = 0); found {v_min}")
 
 
+def _clip_steering(command, limit):
+    """The commands (B, 2) with the steering angle (column 1) clipped at ±limit [rad]."""
+    command = np.array(command, float)
+    command[:, 1] = np.minimum(np.maximum(command[:, 1], -limit), limit)
+    return command
+
+
 def _look_ahead(x, lookahead):
     c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
     p = np.empty((len(x), 2))
@@ -712,10 +719,7 @@ class AckermannCbf(CbfModel):
         return _look_ahead(x, self.lookahead)
 
     def admissible(self, command):
-        command = np.array(command, float)
-        limit = self.car.steering_max
-        command[:, 1] = np.minimum(np.maximum(command[:, 1], -limit), limit)
-        return command
+        return _clip_steering(command, self.car.steering_max)
 
     def qp_input(self, x, command):
         u = self.admissible(command)
@@ -800,10 +804,7 @@ class AckermannHocbf(CbfModel):
         return np.ascontiguousarray(x[:, :2]), J, np.c_[v * c, v * s]
 
     def admissible(self, command):
-        command = np.array(command, float)
-        limit = self.car.steering_max
-        command[:, 1] = np.minimum(np.maximum(command[:, 1], -limit), limit)
-        return command
+        return _clip_steering(command, self.car.steering_max)
 
     def qp_input(self, x, command):
         u = self.admissible(command)
