@@ -316,8 +316,6 @@ def roa_section(spec, samples: int, executor: str, session: Session) -> tuple[di
     :func:`~modelfirst.analysis.roa.basin_report` and its figures (the basin slice with
     the SOS set, the rays, trajectories from just inside and outside the basin's edge
     along the slice's first axis)."""
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 4:
-        raise ValueError(f"--samples must be an integer >= 4; found {samples!r}")
     with make_executor(executor) as pool:
         report = basin_report(spec, samples=samples, executor=pool, progress=session.progress)
     names = spec.names or tuple(f"x{i}" for i in range(len(spec.law.x_op)))

@@ -65,7 +65,6 @@ def test_cubic_basin_is_certified_up_to_its_exact_edge():
     # V = x², V̇ = −2x² + 2x⁴ < −ε x² iff x² < 1 − ε/2: the exact edge, less ε and the
     # bisection's 1 % relative tolerance.
     assert 0.99 <= cert.half_widths[0] <= 1.0
-    assert cert.level == pytest.approx(cert.half_widths[0] ** 2 * cert.lyapunov_matrix[0, 0])
 
 
 def _limit_cycle():

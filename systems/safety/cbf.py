@@ -1099,6 +1099,12 @@ class CbfFilter:
         target = model.brake(xs)
         u, slack, code = np.empty((B, 2)), np.empty(B), np.empty(B, np.int64)
         active = np.empty((B, K), np.bool_)
+        # The hard rows, the box, the metric, the targets and the outputs: both kernels'.
+        solve = (
+            np.ascontiguousarray(G), np.ascontiguousarray(g), self.lower, self.upper,
+            self._W, self._Winv, np.ascontiguousarray(u_nom), np.ascontiguousarray(target),
+            u, slack, code, active,
+        )  # fmt: skip
         if self._fused:
             p, J, p_dot = model.kinematics(xs)
             extra_d, extra_g = self._extra(p, polygons=False)
@@ -1116,18 +1122,7 @@ class CbfFilter:
                 self.margins,
                 float(self.config._alpha.gain),
                 float(self.config._alpha1.gain or 0.0),
-                np.ascontiguousarray(G),
-                np.ascontiguousarray(g),
-                self.lower,
-                self.upper,
-                self._W,
-                self._Winv,
-                np.ascontiguousarray(u_nom),
-                np.ascontiguousarray(target),
-                u,
-                slack,
-                code,
-                active,
+                *solve,
                 h,
             )
         else:
@@ -1136,18 +1131,7 @@ class CbfFilter:
             _solve_rows_batch(
                 np.ascontiguousarray(rows.a),
                 np.ascontiguousarray(rows.b),
-                np.ascontiguousarray(G),
-                np.ascontiguousarray(g),
-                self.lower,
-                self.upper,
-                self._W,
-                self._Winv,
-                np.ascontiguousarray(u_nom),
-                np.ascontiguousarray(target),
-                u,
-                slack,
-                code,
-                active,
+                *solve,
             )
         admissible = model.admissible(us)
         passed = code == _PASS
